@@ -1,0 +1,3 @@
+//! AcousticFusion agent library: the robot side; the binary `af-agent` and the integration tests build on it.
+
+pub mod link;

@@ -1,0 +1,260 @@
+//! The streaming localiser: samples in, one result per STFT frame out.
+
+use crate::config::{Derived, SslConfig};
+use crate::ctf::{CtfBank, MAX_MICS, MAX_TAPS};
+use crate::error::{Result, SslError};
+use crate::geometry::{ArrayGeometry, candidate_azimuths_deg};
+use crate::mixture::{Feature, Mixture, extract_features};
+use crate::peaks::{Peak, find_peaks};
+use crate::psd::{BinClass, PsdTracker};
+use crate::stft::Stft;
+
+/// An audio sample type the localiser accepts. Integers are scaled to [-1, 1).
+pub trait Sample: Copy {
+    fn to_f64(self) -> f64;
+}
+
+impl Sample for f64 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+impl Sample for f32 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+}
+
+impl Sample for i16 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self as f64 / 32768.0
+    }
+}
+
+impl Sample for i32 {
+    #[inline]
+    fn to_f64(self) -> f64 {
+        self as f64 / 2_147_483_648.0
+    }
+}
+
+/// What happened in a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FrameStatus {
+    /// One of the first L frames: statistics warm up, the weights relax toward uniform.
+    WarmUp,
+    /// Fewer speech bins than `min_speech_fraction`: no update, the weights relax.
+    Skipped,
+    /// Enough speech bins but no feature passed the consistency test: treated as skipped.
+    NoFeatures,
+    /// The weights were updated from this frame's features.
+    Updated,
+}
+
+/// The result of one frame. Owned by the localiser and reused, so a callback receives it by reference.
+#[derive(Debug, Clone)]
+pub struct Frame {
+    /// Frame number since the start of the stream.
+    pub index: u64,
+    /// Time of the window centre in seconds: start time + (index * hop + window / 2) / fs.
+    pub time_s: f64,
+    pub status: FrameStatus,
+    pub speech_bins: usize,
+    pub features: usize,
+    weights: Vec<f64>,
+    peaks: Vec<Peak>,
+}
+
+impl Frame {
+    /// Weights over the candidate azimuths (`Localizer::azimuths_deg`), summing to one.
+    pub fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// Detected peaks, strongest first.
+    pub fn peaks(&self) -> &[Peak] {
+        &self.peaks
+    }
+}
+
+/// Online multi-source DP-RTF localiser. Everything is allocated in `new`; pushing samples does not allocate.
+pub struct Localizer {
+    cfg: SslConfig,
+    derived: Derived,
+    geometry: ArrayGeometry,
+    pairs: Vec<(usize, usize)>,
+    azimuths: Vec<f64>,
+    stft: Stft,
+    psd: PsdTracker,
+    ctf: CtfBank,
+    mixture: Mixture,
+    features: Vec<Feature>,
+    frame: Frame,
+    frames_done: u64,
+    start_time_s: f64,
+}
+
+impl Localizer {
+    pub fn new(geometry: ArrayGeometry, cfg: SslConfig) -> Result<Self> {
+        let mics = geometry.len();
+        let derived = cfg.derive(mics)?;
+        if mics > MAX_MICS {
+            return Err(SslError::Config(format!("at most {MAX_MICS} microphones are supported, got {mics}")));
+        }
+        if cfg.ctf_taps > MAX_TAPS {
+            return Err(SslError::Config(format!("ctf_taps is at most {MAX_TAPS}, got {}", cfg.ctf_taps)));
+        }
+        let pairs = geometry.pairs();
+        let bins = derived.bins;
+        let stft = Stft::new(&cfg, mics);
+        let psd = PsdTracker::new(&derived, cfg.ctf_taps);
+        let ctf = CtfBank::new(mics, cfg.ctf_taps, bins, derived.forgetting, cfg.rls_init);
+        let mixture = Mixture::new(&cfg, &geometry);
+        let frame = Frame {
+            index: 0,
+            time_s: 0.0,
+            status: FrameStatus::WarmUp,
+            speech_bins: 0,
+            features: 0,
+            weights: vec![1.0 / cfg.directions as f64; cfg.directions],
+            peaks: Vec::with_capacity(cfg.max_peaks),
+        };
+        Ok(Self {
+            azimuths: candidate_azimuths_deg(cfg.directions),
+            features: Vec::with_capacity(bins * pairs.len()),
+            pairs,
+            stft,
+            psd,
+            ctf,
+            mixture,
+            frame,
+            frames_done: 0,
+            start_time_s: 0.0,
+            derived,
+            geometry,
+            cfg,
+        })
+    }
+
+    /// Offset added to every frame time (e.g. the stream's start on the sensor clock).
+    pub fn with_start_time(mut self, start_time_s: f64) -> Self {
+        self.start_time_s = start_time_s;
+        self
+    }
+
+    pub fn config(&self) -> &SslConfig {
+        &self.cfg
+    }
+
+    pub fn derived(&self) -> &Derived {
+        &self.derived
+    }
+
+    pub fn geometry(&self) -> &ArrayGeometry {
+        &self.geometry
+    }
+
+    pub fn mics(&self) -> usize {
+        self.geometry.len()
+    }
+
+    /// Candidate azimuths in degrees, the index space of `Frame::weights`.
+    pub fn azimuths_deg(&self) -> &[f64] {
+        &self.azimuths
+    }
+
+    /// The SIMD path chosen at run time.
+    pub fn isa_name(&self) -> &'static str {
+        self.ctf.isa_name()
+    }
+
+    /// Push interleaved samples (`data[t * M + m]`), any number of whole multi-channel frames. `on_frame` is
+    /// called for every completed STFT frame. Returns the number of frames completed.
+    pub fn push_interleaved<S: Sample>(&mut self, data: &[S], mut on_frame: impl FnMut(&Frame)) -> Result<usize> {
+        let m = self.mics();
+        if !data.len().is_multiple_of(m) {
+            return Err(SslError::RaggedInterleaved { len: data.len(), channels: m });
+        }
+        let mut n = 0;
+        for chunk in data.chunks_exact(m) {
+            if self.stft.push_sample(|c| chunk[c].to_f64()) {
+                self.process_frame();
+                on_frame(&self.frame);
+                n += 1;
+            }
+        }
+        Ok(n)
+    }
+
+    /// Push planar samples: one slice per microphone, all of the same length.
+    pub fn push_planar<S: Sample>(&mut self, channels: &[&[S]], mut on_frame: impl FnMut(&Frame)) -> Result<usize> {
+        if channels.len() != self.mics() {
+            return Err(SslError::ChannelMismatch { expected: self.mics(), got: channels.len() });
+        }
+        let len = channels[0].len();
+        if let Some(c) = channels.iter().find(|c| c.len() != len) {
+            return Err(SslError::RaggedPlanar { first: len, other: c.len() });
+        }
+        let mut n = 0;
+        for t in 0..len {
+            if self.stft.push_sample(|c| channels[c][t].to_f64()) {
+                self.process_frame();
+                on_frame(&self.frame);
+                n += 1;
+            }
+        }
+        Ok(n)
+    }
+
+    fn process_frame(&mut self) {
+        let speech = self.psd.update(self.stft.spectrum());
+        let bins = self.derived.bins;
+        let status = if self.psd.in_warmup() {
+            FrameStatus::WarmUp
+        } else if (speech as f64) < self.cfg.min_speech_fraction * bins as f64 || speech == 0 {
+            FrameStatus::Skipped
+        } else {
+            self.ctf.begin_frame();
+            for k in 0..bins {
+                if self.psd.class(k) == BinClass::Speech {
+                    let psd = &self.psd;
+                    self.ctf.set_speech_bin(k, |m, q| psd.phi_ss(k, m, q));
+                }
+            }
+            self.ctf.update();
+            self.features.clear();
+            for k in 0..bins {
+                if let Some(block) = self.ctf.first_tap_block(k) {
+                    extract_features(block, self.mics(), &self.pairs, self.cfg.consistency_min, k, &mut self.features);
+                }
+            }
+            if self.features.is_empty() { FrameStatus::NoFeatures } else { FrameStatus::Updated }
+        };
+        match status {
+            FrameStatus::Updated => self.mixture.update(&self.features),
+            _ => self.mixture.relax(),
+        }
+        let f = &mut self.frame;
+        f.index = self.frames_done;
+        f.time_s = self.start_time_s
+            + (self.frames_done as f64 * self.cfg.hop_len as f64 + self.cfg.window_len as f64 / 2.0)
+                / self.cfg.sample_rate_hz as f64;
+        f.status = status;
+        f.speech_bins = speech;
+        f.features = if status == FrameStatus::Updated { self.features.len() } else { 0 };
+        f.weights.copy_from_slice(self.mixture.weights());
+        find_peaks(
+            &f.weights,
+            &self.azimuths,
+            self.cfg.peak_min_weight,
+            self.cfg.max_peaks,
+            &self.cfg.region,
+            &mut f.peaks,
+        );
+        self.frames_done += 1;
+    }
+}

@@ -1,0 +1,384 @@
+//! Poses as optimisation variables: retraction, edge errors and their analytic Jacobians.
+//!
+//! Tangent vectors are ordered translation first, then rotation, as g2o orders information matrices, so file
+//! information matrices are used unchanged. A pose is updated on the right, `X <- X * (Exp(phi), rho)`, i.e.
+//! `R <- R Exp(phi)`, `t <- t + R rho`. The edge error of `i -> j` with measurement `Z = T_i_j` is a function of
+//! `E = Z^-1 * X_i^-1 * X_j` (identity when the measurement is met exactly).
+
+use nalgebra::{
+    Complex, Isometry2, Isometry3, Matrix2, Matrix3, Matrix6, SMatrix, SVector, Translation3, UnitComplex,
+    UnitQuaternion, Vector2, Vector3, Vector6,
+};
+
+/// How an edge error is computed from `E = Z^-1 X_i^-1 X_j`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ErrorModel {
+    /// The Lie-group logarithm `Log(E)` of SE(3) or SE(2): GTSAM's `BetweenFactor` error with its default
+    /// (exponential-map) charts. Minimising it with the file's information matrices gives GTSAM's optimum.
+    #[default]
+    Geodesic,
+    /// g2o's error: SE(3) `[translation of E; vector part of its unit quaternion with w >= 0]`
+    /// (`EdgeSE3`), SE(2) `[x, y, theta]` of `E` (`EdgeSE2`). Its chi2 is what g2o reports.
+    G2o,
+}
+
+/// A pose type the optimiser can work with; `D` is the tangent dimension.
+pub trait GraphPose<const D: usize>: Copy + std::fmt::Debug + PartialEq + Send + Sync + 'static {
+    fn identity() -> Self;
+    /// `self * other`.
+    fn compose(&self, other: &Self) -> Self;
+    fn inverse(&self) -> Self;
+    /// `self * (Exp(phi), rho)` for `delta = [rho; phi]`.
+    fn retract(&self, delta: &SVector<f64, D>) -> Self;
+    /// Error of an edge with inverse measurement `z_inv = Z^-1` between poses `x_i` and `x_j`.
+    fn error(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> SVector<f64, D>;
+    /// Error and its Jacobians with respect to right perturbations of `x_i` and `x_j`.
+    fn linearize(
+        model: ErrorModel,
+        z_inv: &Self,
+        x_i: &Self,
+        x_j: &Self,
+    ) -> (SVector<f64, D>, SMatrix<f64, D, D>, SMatrix<f64, D, D>);
+}
+
+fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// Rotation vector of a unit quaternion, plus the quaternion's `w >= 0` representative (needed by the
+/// Jacobians, which use the half-angle terms).
+fn so3_log(q: &UnitQuaternion<f64>) -> (Vector3<f64>, f64, Vector3<f64>) {
+    let q = q.quaternion();
+    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
+    let n = v.norm();
+    // theta/2 = atan2(n, w); the series avoids 0/0 for tiny rotations.
+    let scale = if n < 1e-8 { 2.0 / w * (1.0 - n * n / (3.0 * w * w)) } else { 2.0 * n.atan2(w) / n };
+    (v * scale, w, v)
+}
+
+/// Coefficients `c` and `c'(theta)/theta` of `J^-1 = I -/+ phi^/2 + c phi^ phi^` (SO(3) left/right Jacobian
+/// inverses), from the angle and the half-angle cosine and sine of the rotation.
+fn jacobian_inverse_coefficients(theta: f64, half_cos: f64, half_sin: f64) -> (f64, f64) {
+    if theta < 0.05 {
+        let t2 = theta * theta;
+        (
+            1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0,
+            1.0 / 360.0 + t2 / 7560.0 + t2 * t2 / 201600.0,
+        )
+    } else {
+        let cot_half = half_cos / half_sin;
+        let c = 1.0 / (theta * theta) - cot_half / (2.0 * theta);
+        let dc = -2.0 / theta.powi(3) + cot_half / (2.0 * theta * theta) + 1.0 / (4.0 * theta * half_sin * half_sin);
+        (c, dc / theta)
+    }
+}
+
+/// Adjoint of an SE(3) pose in (translation, rotation) ordering: `T Exp(xi) T^-1 = Exp(Ad_T xi)`.
+fn adjoint3(t: &Isometry3<f64>) -> Matrix6<f64> {
+    let r = t.rotation.to_rotation_matrix().into_inner();
+    let mut ad = Matrix6::zeros();
+    ad.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+    ad.fixed_view_mut::<3, 3>(0, 3).copy_from(&(skew(&t.translation.vector) * r));
+    ad.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
+    ad
+}
+
+/// The translation part `rho = Jl(phi)^-1 t` of `Log(E)`.
+fn se3_log_translation(t: &Vector3<f64>, phi: &Vector3<f64>, c: f64) -> Vector3<f64> {
+    let pxt = phi.cross(t);
+    t - 0.5 * pxt + c * phi.cross(&pxt)
+}
+
+impl GraphPose<6> for Isometry3<f64> {
+    fn identity() -> Self {
+        Isometry3::identity()
+    }
+
+    fn compose(&self, other: &Self) -> Self {
+        self * other
+    }
+
+    fn inverse(&self) -> Self {
+        Isometry3::inverse(self)
+    }
+
+    fn retract(&self, delta: &Vector6<f64>) -> Self {
+        let step = Isometry3::from_parts(
+            Translation3::new(delta[0], delta[1], delta[2]),
+            UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5])),
+        );
+        let mut x = self * step;
+        // Keep the quaternion unit length over many updates.
+        x.rotation = UnitQuaternion::new_normalize(x.rotation.into_inner());
+        x
+    }
+
+    fn error(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> Vector6<f64> {
+        let e = z_inv * (x_i.inv_mul(x_j));
+        match model {
+            ErrorModel::Geodesic => {
+                let (phi, w, v) = so3_log(&e.rotation);
+                let (c, _) = jacobian_inverse_coefficients(phi.norm(), w, v.norm());
+                let rho = se3_log_translation(&e.translation.vector, &phi, c);
+                Vector6::new(rho.x, rho.y, rho.z, phi.x, phi.y, phi.z)
+            }
+            ErrorModel::G2o => {
+                let q = e.rotation.quaternion();
+                let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+                let t = &e.translation.vector;
+                Vector6::new(t.x, t.y, t.z, s * q.i, s * q.j, s * q.k)
+            }
+        }
+    }
+
+    fn linearize(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> (Vector6<f64>, Matrix6<f64>, Matrix6<f64>) {
+        let d = x_i.inv_mul(x_j);
+        let e = z_inv * d;
+        let r_e = e.rotation.to_rotation_matrix().into_inner();
+        let t_e = e.translation.vector;
+        let mut jac_e = Matrix6::zeros();
+        let err = match model {
+            ErrorModel::Geodesic => {
+                let (phi, w, v) = so3_log(&e.rotation);
+                let theta = phi.norm();
+                let (c, dc) = jacobian_inverse_coefficients(theta, w, v.norm());
+                let phi_x = skew(&phi);
+                let phi_x2 = phi_x * phi_x;
+                let jl_inv = Matrix3::identity() - 0.5 * phi_x + c * phi_x2;
+                let jr_inv = Matrix3::identity() + 0.5 * phi_x + c * phi_x2;
+                let rho = se3_log_translation(&t_e, &phi, c);
+                // d(Jl^-1(phi) t)/dphi, with Jl^-1 t = t - phi x t / 2 + c phi x (phi x t).
+                let pxpxt = phi.cross(&phi.cross(&t_e));
+                let d_rho_d_phi = 0.5 * skew(&t_e)
+                    + c * (phi * t_e.transpose() + Matrix3::identity() * phi.dot(&t_e) - 2.0 * t_e * phi.transpose())
+                    + dc * pxpxt * phi.transpose();
+                jac_e.fixed_view_mut::<3, 3>(0, 0).copy_from(&(jl_inv * r_e));
+                jac_e.fixed_view_mut::<3, 3>(0, 3).copy_from(&(d_rho_d_phi * jr_inv));
+                jac_e.fixed_view_mut::<3, 3>(3, 3).copy_from(&jr_inv);
+                Vector6::new(rho.x, rho.y, rho.z, phi.x, phi.y, phi.z)
+            }
+            ErrorModel::G2o => {
+                let q = e.rotation.quaternion();
+                let s = if q.w < 0.0 { -1.0 } else { 1.0 };
+                let (w, v) = (s * q.w, s * q.imag());
+                // Vector part of q * (1, dphi/2): (w dphi + v x dphi) / 2 + v.
+                let d_v = 0.5 * (Matrix3::identity() * w + skew(&v));
+                jac_e.fixed_view_mut::<3, 3>(0, 0).copy_from(&r_e);
+                jac_e.fixed_view_mut::<3, 3>(3, 3).copy_from(&d_v);
+                Vector6::new(t_e.x, t_e.y, t_e.z, v.x, v.y, v.z)
+            }
+        };
+        // Perturbing X_j perturbs E on the right; perturbing X_i by xi perturbs E by -Ad(D^-1) xi.
+        let jac_i = -jac_e * adjoint3(&d.inverse());
+        (err, jac_i, jac_e)
+    }
+}
+
+/// `V(theta)` of the SE(2) exponential (`t = V rho`) as the complex number `a + ib`, and its derivative.
+fn se2_v(theta: f64) -> (Complex<f64>, Complex<f64>) {
+    if theta.abs() < 1e-2 {
+        let t2 = theta * theta;
+        let a = 1.0 - t2 / 6.0 + t2 * t2 / 120.0;
+        let b = theta * (0.5 - t2 / 24.0 + t2 * t2 / 720.0);
+        let da = theta * (-1.0 / 3.0 + t2 / 30.0);
+        let db = 0.5 - t2 / 8.0 + t2 * t2 / 144.0;
+        (Complex::new(a, b), Complex::new(da, db))
+    } else {
+        let (s, c) = theta.sin_cos();
+        let t2 = theta * theta;
+        (
+            Complex::new(s / theta, (1.0 - c) / theta),
+            Complex::new((theta * c - s) / t2, (theta * s - 1.0 + c) / t2),
+        )
+    }
+}
+
+fn complex_matrix(z: Complex<f64>) -> Matrix2<f64> {
+    Matrix2::new(z.re, -z.im, z.im, z.re)
+}
+
+fn adjoint2(t: &Isometry2<f64>) -> SMatrix<f64, 3, 3> {
+    let (c, s) = (t.rotation.cos_angle(), t.rotation.sin_angle());
+    let p = &t.translation.vector;
+    SMatrix::<f64, 3, 3>::new(c, -s, p.y, s, c, -p.x, 0.0, 0.0, 1.0)
+}
+
+impl GraphPose<3> for Isometry2<f64> {
+    fn identity() -> Self {
+        Isometry2::identity()
+    }
+
+    fn compose(&self, other: &Self) -> Self {
+        self * other
+    }
+
+    fn inverse(&self) -> Self {
+        Isometry2::inverse(self)
+    }
+
+    fn retract(&self, delta: &SVector<f64, 3>) -> Self {
+        let mut x = self * Isometry2::new(Vector2::new(delta[0], delta[1]), delta[2]);
+        x.rotation = UnitComplex::new_normalize(x.rotation.into_inner());
+        x
+    }
+
+    fn error(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> SVector<f64, 3> {
+        let e = z_inv * x_i.inv_mul(x_j);
+        let theta = e.rotation.angle();
+        let t = e.translation.vector;
+        match model {
+            ErrorModel::Geodesic => {
+                let (v, _) = se2_v(theta);
+                let rho = Complex::new(t.x, t.y) / v;
+                SVector::<f64, 3>::new(rho.re, rho.im, theta)
+            }
+            ErrorModel::G2o => SVector::<f64, 3>::new(t.x, t.y, theta),
+        }
+    }
+
+    fn linearize(
+        model: ErrorModel,
+        z_inv: &Self,
+        x_i: &Self,
+        x_j: &Self,
+    ) -> (SVector<f64, 3>, SMatrix<f64, 3, 3>, SMatrix<f64, 3, 3>) {
+        let d = x_i.inv_mul(x_j);
+        let e = z_inv * d;
+        let theta = e.rotation.angle();
+        let t = e.translation.vector;
+        let rot = Complex::new(e.rotation.cos_angle(), e.rotation.sin_angle());
+        let mut jac_e = SMatrix::<f64, 3, 3>::zeros();
+        jac_e[(2, 2)] = 1.0;
+        let err = match model {
+            ErrorModel::Geodesic => {
+                // rho = W t with W = V^-1; as complex numbers dW/dtheta = -V' / V^2.
+                let (v, dv) = se2_v(theta);
+                let w = Complex::new(1.0, 0.0) / v;
+                let tc = Complex::new(t.x, t.y);
+                let rho = w * tc;
+                let d_rho = -dv * w * w * tc;
+                jac_e.fixed_view_mut::<2, 2>(0, 0).copy_from(&complex_matrix(w * rot));
+                jac_e[(0, 2)] = d_rho.re;
+                jac_e[(1, 2)] = d_rho.im;
+                SVector::<f64, 3>::new(rho.re, rho.im, theta)
+            }
+            ErrorModel::G2o => {
+                jac_e.fixed_view_mut::<2, 2>(0, 0).copy_from(&complex_matrix(rot));
+                SVector::<f64, 3>::new(t.x, t.y, theta)
+            }
+        };
+        let jac_i = -jac_e * adjoint2(&d.inverse());
+        (err, jac_i, jac_e)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose3(t: [f64; 3], r: [f64; 3]) -> Isometry3<f64> {
+        Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_scaled_axis(Vector3::from(r)))
+    }
+
+    /// Central differences of the error with respect to right perturbations, the reference for the analytic
+    /// Jacobians.
+    fn numeric<P: GraphPose<D>, const D: usize>(
+        model: ErrorModel,
+        z_inv: &P,
+        x_i: &P,
+        x_j: &P,
+    ) -> (SMatrix<f64, D, D>, SMatrix<f64, D, D>) {
+        let h = 1e-6;
+        let mut ji = SMatrix::<f64, D, D>::zeros();
+        let mut jj = SMatrix::<f64, D, D>::zeros();
+        for k in 0..D {
+            let mut d = SVector::<f64, D>::zeros();
+            d[k] = h;
+            let col_i = (P::error(model, z_inv, &x_i.retract(&d), x_j) - P::error(model, z_inv, &x_i.retract(&-d), x_j))
+                / (2.0 * h);
+            let col_j = (P::error(model, z_inv, x_i, &x_j.retract(&d)) - P::error(model, z_inv, x_i, &x_j.retract(&-d)))
+                / (2.0 * h);
+            ji.set_column(k, &col_i);
+            jj.set_column(k, &col_j);
+        }
+        (ji, jj)
+    }
+
+    fn check<P: GraphPose<D>, const D: usize>(z: &P, x_i: &P, x_j: &P) {
+        let z_inv = z.inverse();
+        for model in [ErrorModel::Geodesic, ErrorModel::G2o] {
+            let (e, ji, jj) = P::linearize(model, &z_inv, x_i, x_j);
+            let e2 = P::error(model, &z_inv, x_i, x_j);
+            assert!((e - e2).norm() < 1e-12, "error differs between linearize and error");
+            let (ni, nj) = numeric(model, &z_inv, x_i, x_j);
+            let scale = 1.0 + ni.abs().max().max(nj.abs().max());
+            assert!((ji - ni).abs().max() < 1e-7 * scale, "{model:?} d/dxi\n{ji}\nnumeric\n{ni}");
+            assert!((jj - nj).abs().max() < 1e-7 * scale, "{model:?} d/dxj\n{jj}\nnumeric\n{nj}");
+        }
+    }
+
+    #[test]
+    fn se3_jacobians_match_numeric_differentiation() {
+        let x_i = pose3([1.0, -2.0, 0.5], [0.3, -0.2, 0.5]);
+        // Errors from large to tiny rotations, including one near pi and one below the series threshold.
+        let cases = [
+            (pose3([0.3, 0.4, -0.2], [0.5, 0.1, -0.9]), [0.1, 0.2, 0.3], [0.2, -0.1, 0.4]),
+            (pose3([2.0, -1.0, 3.0], [-1.0, 2.0, 0.5]), [-0.7, 0.3, 0.2], [2.9, 0.5, 0.3]),
+            (pose3([0.1, 0.0, 0.0], [0.0, 0.0, 0.01]), [0.0, 0.0, 0.0], [0.001, -0.002, 0.0123]),
+            (pose3([0.5, 0.5, 0.5], [0.2, 0.2, 0.2]), [0.0, 0.0, 0.0], [0.2, 0.2, 0.2 + 1e-5]),
+            (pose3([1.0, 0.0, 0.0], [0.0, 0.0, 0.0]), [0.0, 0.0, 0.0], [0.03, -0.02, 0.01]),
+        ];
+        for (z, dt, dr) in cases {
+            // x_j chosen so that E = Z^-1 X_i^-1 X_j is the pose (dt, Exp(dr)).
+            let x_j = x_i * z * pose3(dt, dr);
+            check(&z, &x_i, &x_j);
+        }
+    }
+
+    #[test]
+    fn se2_jacobians_match_numeric_differentiation() {
+        let x_i = Isometry2::new(Vector2::new(1.0, -2.0), 0.7);
+        for (dx, dy, dth) in [(0.3, -0.2, 0.4), (2.0, 1.0, 3.0), (0.1, 0.05, 1e-3), (-1.0, 0.5, -2.5), (0.2, 0.1, 0.0)] {
+            let z = Isometry2::new(Vector2::new(0.5, 0.25), -1.2);
+            let x_j = x_i * z * Isometry2::new(Vector2::new(dx, dy), dth);
+            check(&z, &x_i, &x_j);
+        }
+    }
+
+    #[test]
+    fn geodesic_error_equals_gtsam_logmap() {
+        // Golden values from GTSAM 4.3 (PyPI): gtsam.Pose3.Logmap(gtsam.Pose3(gtsam.Rot3.Rodrigues(0.3,-0.2,0.5),
+        // [1,2,-0.5])) and gtsam.Pose2.Logmap(gtsam.Pose2(1,2,0.7)); GTSAM orders rotation first.
+        let e = pose3([1.0, 2.0, -0.5], [0.3, -0.2, 0.5]);
+        let id = Isometry3::identity();
+        let log = Isometry3::error(ErrorModel::Geodesic, &id, &id, &e);
+        let gtsam = Vector6::new(1.40932502, 1.61713251, -0.89874201, 0.3, -0.2, 0.5);
+        assert!((log - gtsam).abs().max() < 1e-8, "{log}");
+        let e2 = Isometry2::new(Vector2::new(1.0, 2.0), 0.7);
+        let id2 = Isometry2::identity();
+        let log2 = Isometry2::error(ErrorModel::Geodesic, &id2, &id2, &e2);
+        assert!((log2 - SVector::<f64, 3>::new(1.65882926, 1.56765851, 0.7)).abs().max() < 1e-8, "{log2}");
+    }
+
+    #[test]
+    fn g2o_error_is_translation_and_quaternion_vector() {
+        let e = pose3([1.0, 2.0, -0.5], [0.3, -0.2, 0.5]);
+        let id = Isometry3::identity();
+        let err = Isometry3::error(ErrorModel::G2o, &id, &id, &e);
+        let half = (0.3f64 * 0.3 + 0.04 + 0.25).sqrt() / 2.0;
+        let axis = Vector3::new(0.3, -0.2, 0.5).normalize() * half.sin();
+        assert!((err - Vector6::new(1.0, 2.0, -0.5, axis.x, axis.y, axis.z)).abs().max() < 1e-15);
+        // q and -q are the same rotation; the error picks w >= 0.
+        let mut flipped = e;
+        flipped.rotation = UnitQuaternion::new_unchecked(-flipped.rotation.into_inner());
+        assert!((Isometry3::error(ErrorModel::G2o, &id, &id, &flipped) - err).abs().max() < 1e-15);
+    }
+
+    #[test]
+    fn retraction_moves_along_the_right_perturbation() {
+        let x = pose3([1.0, 2.0, 3.0], [0.1, 0.2, 0.3]);
+        let y = x.retract(&Vector6::new(0.1, 0.0, 0.0, 0.0, 0.0, 0.2));
+        let expected = x * pose3([0.1, 0.0, 0.0], [0.0, 0.0, 0.2]);
+        assert!((y.to_homogeneous() - expected.to_homogeneous()).abs().max() < 1e-14);
+    }
+}

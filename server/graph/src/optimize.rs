@@ -1,0 +1,376 @@
+//! Levenberg-Marquardt and Gauss-Newton on the pose graph.
+
+use std::time::{Duration, Instant};
+
+use crate::GraphError;
+use crate::graph::PoseGraph;
+use crate::lie::{ErrorModel, GraphPose};
+use crate::solver::LinearSystem;
+
+/// Nonlinear least-squares method.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Method {
+    /// Damped steps `(H + lambda diag(H)) d = -g` with a gain-ratio trust region (Nielsen's update).
+    #[default]
+    LevenbergMarquardt,
+    /// Undamped steps; stops (and keeps the previous estimate) if a step raises the cost.
+    GaussNewton,
+}
+
+/// Optimiser settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OptimizerOptions {
+    pub method: Method,
+    pub error_model: ErrorModel,
+    /// Maximum number of linearisations.
+    pub max_iterations: usize,
+    /// Converged when an accepted step lowers the cost by less than this fraction of it.
+    pub relative_decrease: f64,
+    /// Converged when the cost falls below this value.
+    pub absolute_cost: f64,
+    /// Converged when no step component exceeds this (metres / radians).
+    pub step_tolerance: f64,
+    /// First Levenberg-Marquardt damping, relative to the Hessian diagonal.
+    pub initial_lambda: f64,
+    /// Threads for the factorisation; 1 runs sequentially.
+    pub threads: usize,
+}
+
+impl Default for OptimizerOptions {
+    fn default() -> Self {
+        Self {
+            method: Method::LevenbergMarquardt,
+            error_model: ErrorModel::Geodesic,
+            max_iterations: 100,
+            relative_decrease: 1e-6,
+            absolute_cost: 1e-12,
+            step_tolerance: 1e-10,
+            initial_lambda: 1e-5,
+            threads: 1,
+        }
+    }
+}
+
+/// Why an optimisation stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Termination {
+    /// The relative cost decrease, the step or the cost fell below its tolerance.
+    Converged,
+    /// `max_iterations` linearisations were done.
+    MaxIterations,
+    /// No damping gave a cost decrease (the estimate is at a minimum to machine precision).
+    NoDecrease,
+    /// A Gauss-Newton step raised the cost; the estimate before it was kept.
+    CostIncreased,
+    /// Nothing to optimise: no free node or no edge.
+    Trivial,
+}
+
+/// Outcome of one optimisation.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    /// Cost `sum w rho(e^T Omega e) / 2` minimised, at the start and at the end.
+    pub initial_cost: f64,
+    pub final_cost: f64,
+    /// Linearisations (accepted iterations).
+    pub iterations: usize,
+    /// Steps tried and rejected (Levenberg-Marquardt raised its damping).
+    pub rejected_steps: usize,
+    pub termination: Termination,
+    /// True when the sparsity pattern changed and the symbolic factorisation was recomputed.
+    pub symbolic_analysis: bool,
+    pub time: Duration,
+}
+
+/// Reusable optimiser: keeps the linear system (pattern, symbolic factorisation, workspace) across calls, so
+/// optimising again after adding edges or nodes, or after changing kernels, costs only numeric work until the
+/// sparsity pattern changes.
+pub struct Optimizer<const D: usize> {
+    pub options: OptimizerOptions,
+    system: Option<LinearSystem<D>>,
+    analyses: usize,
+}
+
+/// Per-edge constant weights (graduated non-convexity) multiply the kernel weights; this floor keeps edges with
+/// weight zero in the Hessian (not in the gradient, so the optimum is unchanged) so that a part of the graph held
+/// only by rejected edges does not make the system singular.
+const HESSIAN_WEIGHT_FLOOR: f64 = 1e-6;
+
+impl<const D: usize> Optimizer<D> {
+    pub fn new(options: OptimizerOptions) -> Self {
+        Self { options, system: None, analyses: 0 }
+    }
+
+    /// Number of times the symbolic factorisation has been computed by this optimiser.
+    pub fn symbolic_analyses(&self) -> usize {
+        self.analyses
+    }
+
+    /// Nonzeros of the Hessian's lower triangle and of its Cholesky factor, once a system has been built.
+    pub fn system_sizes(&self) -> Option<(usize, usize)> {
+        self.system.as_ref().map(|s| s.sizes())
+    }
+
+    /// Optimises the graph's poses in place, starting from the current poses.
+    pub fn optimize<P: GraphPose<D>>(&mut self, graph: &mut PoseGraph<P, D>) -> Result<Report, GraphError> {
+        self.optimize_weighted(graph, None)
+    }
+
+    /// The cost minimised: `sum w_k rho_k(s_k) / 2`.
+    pub fn cost<P: GraphPose<D>>(&self, graph: &PoseGraph<P, D>, weights: Option<&[f64]>) -> f64 {
+        cost_at(graph, &graph.poses, self.options.error_model, weights)
+    }
+
+    pub(crate) fn optimize_weighted<P: GraphPose<D>>(
+        &mut self,
+        graph: &mut PoseGraph<P, D>,
+        weights: Option<&[f64]>,
+    ) -> Result<Report, GraphError> {
+        let start = Instant::now();
+        let opts = self.options;
+        if let Some(w) = weights {
+            assert_eq!(w.len(), graph.num_edges(), "one weight per edge");
+        }
+        let fixed = graph.gauge_fixed();
+        let rebuilt = LinearSystem::update(&mut self.system, &graph.ends, fixed, graph.revision(), opts.threads)?;
+        self.analyses += usize::from(rebuilt);
+        let system = self.system.as_mut().expect("system was just built");
+        let initial_cost = cost_at(graph, &graph.poses, opts.error_model, weights);
+        let mut report = Report {
+            initial_cost,
+            final_cost: initial_cost,
+            iterations: 0,
+            rejected_steps: 0,
+            termination: Termination::Trivial,
+            symbolic_analysis: rebuilt,
+            time: Duration::ZERO,
+        };
+        if system.n() == 0 || graph.num_edges() == 0 {
+            report.time = start.elapsed();
+            return Ok(report);
+        }
+        let mut cost = initial_cost;
+        let mut lambda = match opts.method {
+            Method::LevenbergMarquardt => opts.initial_lambda,
+            Method::GaussNewton => 0.0,
+        };
+        let mut nu = 2.0;
+        let mut candidate: Vec<P> = graph.poses.clone();
+        report.termination = Termination::MaxIterations;
+        'outer: while report.iterations < opts.max_iterations {
+            if cost <= opts.absolute_cost {
+                report.termination = Termination::Converged;
+                break;
+            }
+            assemble(system, graph, opts.error_model, weights);
+            report.iterations += 1;
+            if system.gradient_norm_max() == 0.0 {
+                report.termination = Termination::Converged;
+                break;
+            }
+            loop {
+                let solved = system.solve(lambda)?;
+                if !solved {
+                    if opts.method == Method::GaussNewton && lambda == 0.0 {
+                        // Rank-deficient Gauss-Newton system: the smallest damping that makes it solvable.
+                        lambda = 1e-12;
+                        continue;
+                    }
+                    report.rejected_steps += 1;
+                    lambda *= nu;
+                    nu *= 2.0;
+                    if lambda > 1e32 {
+                        report.termination = Termination::NoDecrease;
+                        break 'outer;
+                    }
+                    continue;
+                }
+                let mut max_step = 0.0f64;
+                for (n, pose) in graph.poses.iter().enumerate() {
+                    candidate[n] = match system.var(n) {
+                        Some(v) => {
+                            let d = system.step_of(v);
+                            max_step = max_step.max(d.amax());
+                            pose.retract(&d)
+                        }
+                        None => *pose,
+                    };
+                }
+                let new_cost = cost_at(graph, &candidate, opts.error_model, weights);
+                let predicted = system.predicted_decrease();
+                let actual = cost - new_cost;
+                if opts.method == Method::GaussNewton {
+                    if !(new_cost <= cost) {
+                        report.termination = Termination::CostIncreased;
+                        break 'outer;
+                    }
+                } else if !(actual > 0.0 && predicted > 0.0) {
+                    if max_step <= opts.step_tolerance {
+                        report.termination = Termination::Converged;
+                        break 'outer;
+                    }
+                    report.rejected_steps += 1;
+                    lambda *= nu;
+                    nu *= 2.0;
+                    if lambda > 1e32 {
+                        report.termination = Termination::NoDecrease;
+                        break 'outer;
+                    }
+                    continue;
+                } else {
+                    let rho = actual / predicted;
+                    lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                    lambda = lambda.max(1e-12);
+                    nu = 2.0;
+                }
+                std::mem::swap(&mut graph.poses, &mut candidate);
+                let previous = cost;
+                cost = new_cost;
+                if actual <= opts.relative_decrease * previous || max_step <= opts.step_tolerance {
+                    report.termination = Termination::Converged;
+                    break 'outer;
+                }
+                break;
+            }
+        }
+        report.final_cost = cost;
+        report.time = start.elapsed();
+        Ok(report)
+    }
+}
+
+fn edge_weight(kernel_weight: f64, weights: Option<&[f64]>, k: usize) -> f64 {
+    weights.map_or(1.0, |w| w[k]) * kernel_weight
+}
+
+/// `sum w_k rho_k(s_k) / 2` at the given poses.
+fn cost_at<P: GraphPose<D>, const D: usize>(
+    graph: &PoseGraph<P, D>,
+    poses: &[P],
+    model: ErrorModel,
+    weights: Option<&[f64]>,
+) -> f64 {
+    let mut total = 0.0;
+    for (k, edge) in graph.edges().iter().enumerate() {
+        let (i, j) = graph.ends[k];
+        let e = P::error(model, &graph.z_inv[k], &poses[i], &poses[j]);
+        let s = (e.transpose() * edge.information * e)[(0, 0)];
+        total += weights.map_or(1.0, |w| w[k]) * edge.kernel.cost(s);
+    }
+    0.5 * total
+}
+
+/// Linearises every edge at the graph's poses into the system (reweighted by kernels and weights).
+fn assemble<P: GraphPose<D>, const D: usize>(
+    system: &mut LinearSystem<D>,
+    graph: &PoseGraph<P, D>,
+    model: ErrorModel,
+    weights: Option<&[f64]>,
+) {
+    system.clear();
+    for (k, edge) in graph.edges().iter().enumerate() {
+        let (i, j) = graph.ends[k];
+        let (e, jac_i, jac_j) = P::linearize(model, &graph.z_inv[k], &graph.poses[i], &graph.poses[j]);
+        let omega_e = edge.information * e;
+        let s = e.dot(&omega_e);
+        let w = edge_weight(edge.kernel.weight(s), weights, k);
+        let w_h = w.max(HESSIAN_WEIGHT_FLOOR);
+        system.add_edge(k, &jac_i, &jac_j, &(omega_e * w), &(edge.information * w_h));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::graph::{Edge, PoseGraph2, PoseGraph3};
+    use crate::key::NodeKey;
+    use nalgebra::{Isometry2, Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector2, Vector3};
+
+    fn k(seq: u64) -> NodeKey {
+        NodeKey::new(0, 0, seq)
+    }
+
+    /// A square loop with a perturbed initial guess: consistent measurements, so the optimum costs zero.
+    fn square3() -> PoseGraph3 {
+        let mut g = PoseGraph3::new();
+        let step = Isometry3::from_parts(
+            Translation3::new(1.0, 0.0, 0.0),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2)),
+        );
+        let mut truth = Isometry3::identity();
+        for i in 0..4 {
+            let noise = Isometry3::from_parts(
+                Translation3::new(0.1 * i as f64, -0.05, 0.02),
+                UnitQuaternion::from_scaled_axis(Vector3::new(0.03, -0.02, 0.1 * i as f64)),
+            );
+            g.add_node(k(i), truth * noise).unwrap();
+            truth *= step;
+        }
+        for i in 0..4 {
+            g.add_edge(Edge::new(k(i), k((i + 1) % 4), step, Matrix6::identity() * 100.0)).unwrap();
+        }
+        g
+    }
+
+    #[test]
+    fn consistent_loop_converges_to_zero_cost_with_both_methods_and_models() {
+        for method in [Method::LevenbergMarquardt, Method::GaussNewton] {
+            for model in [ErrorModel::Geodesic, ErrorModel::G2o] {
+                let mut g = square3();
+                let opts = OptimizerOptions { method, error_model: model, ..Default::default() };
+                let mut opt = Optimizer::new(opts);
+                let r = opt.optimize(&mut g).unwrap();
+                assert!(r.initial_cost > 1.0);
+                assert!(r.final_cost < 1e-12, "{method:?} {model:?}: {r:?}");
+                assert_eq!(r.termination, Termination::Converged);
+                // The gauge node (smallest key) did not move.
+                assert_eq!(*g.pose(k(0)).unwrap(), square3().poses()[0]);
+            }
+        }
+    }
+
+    #[test]
+    fn warm_restart_reuses_the_symbolic_factorisation() {
+        let mut g = square3();
+        let mut opt = Optimizer::new(OptimizerOptions::default());
+        let r1 = opt.optimize(&mut g).unwrap();
+        assert!(r1.symbolic_analysis);
+        // A second measurement parallel to an existing edge keeps the pattern.
+        let z = Isometry3::from_parts(
+            Translation3::new(1.05, 0.0, 0.0),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2)),
+        );
+        g.add_edge(Edge::new(k(1), k(2), z, Matrix6::identity() * 100.0)).unwrap();
+        let r2 = opt.optimize(&mut g).unwrap();
+        assert!(!r2.symbolic_analysis);
+        assert_eq!(opt.symbolic_analyses(), 1);
+        assert!(r2.initial_cost > 0.1 && r2.final_cost < r2.initial_cost);
+        // A new node changes the pattern; the optimum of the old part is the warm start.
+        let p3 = *g.pose(k(3)).unwrap();
+        g.add_node(k(4), p3).unwrap();
+        g.add_edge(Edge::new(k(3), k(4), z, Matrix6::identity() * 100.0)).unwrap();
+        let r3 = opt.optimize(&mut g).unwrap();
+        assert!(r3.symbolic_analysis);
+        assert_eq!(opt.symbolic_analyses(), 2);
+        assert!((r3.final_cost - r2.final_cost).abs() < 1e-9 * r2.final_cost.max(1.0));
+    }
+
+    #[test]
+    fn disconnected_components_each_get_a_gauge() {
+        let mut g = PoseGraph2::new();
+        let z = Isometry2::new(Vector2::new(1.0, 0.0), 0.1);
+        for (robot, offset) in [(0u32, 0.0), (1, 10.0)] {
+            for s in 0..5u64 {
+                let key = NodeKey::new(robot, 0, s);
+                g.add_node(key, Isometry2::new(Vector2::new(offset + s as f64 * 1.1, 0.3), 0.0)).unwrap();
+                if s > 0 {
+                    g.add_edge(Edge::new(NodeKey::new(robot, 0, s - 1), key, z, Matrix3::identity())).unwrap();
+                }
+            }
+        }
+        let mut opt = Optimizer::new(OptimizerOptions::default());
+        let r = opt.optimize(&mut g).unwrap();
+        assert!(r.final_cost < 1e-12, "{r:?}");
+        assert_eq!(g.pose(NodeKey::new(1, 0, 0)).unwrap().translation.x, 10.0);
+    }
+}

@@ -1,0 +1,393 @@
+//! The normal equations in block-sparse form and their faer sparse Cholesky factorisation.
+//!
+//! Variables are the non-fixed nodes, ordered by an approximate-minimum-degree ordering of the block graph
+//! (a 2500-node problem orders 2500 blocks, not 15000 scalars, and supernodes stay aligned with blocks). The
+//! lower triangle of the Hessian is stored in CSC form in that order, so faer factorises it without permuting or
+//! transposing. Every edge knows where its blocks live in the value array: assembling the Hessian is a scatter
+//! with no allocation, search or sort, and the symbolic factorisation is computed once per sparsity pattern.
+
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
+use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::sparse::linalg::amd;
+use faer::sparse::linalg::cholesky::{
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::{Conj, MatMut, Par, Side};
+use nalgebra::{SMatrix, SVector};
+
+use crate::GraphError;
+
+const NONE: usize = usize::MAX;
+
+/// Where one edge writes into the system.
+#[derive(Debug, Clone, Copy)]
+struct EdgeSlot {
+    /// Variable (block) index of each end, NONE for fixed nodes.
+    var_i: usize,
+    var_j: usize,
+    /// Position of the off-diagonal block among the stored blocks of the lower-index column, NONE if one end
+    /// is fixed.
+    off_pos: usize,
+}
+
+/// Sparsity pattern, normal-equation values and factorisation workspace for one graph structure.
+pub(crate) struct LinearSystem<const D: usize> {
+    /// Structure this system was built for: fixed flags and the sorted node-index pairs joined by edges.
+    fixed: Vec<bool>,
+    pairs: Vec<(usize, usize)>,
+    revision: u64,
+    var_of_node: Vec<usize>,
+    col_ptr: Vec<usize>,
+    row_idx: Vec<usize>,
+    /// Lower triangle of `J^T W J` and the damped copy handed to the factorisation.
+    values: Vec<f64>,
+    damped: Vec<f64>,
+    diag_slots: Vec<usize>,
+    edge_slots: Vec<EdgeSlot>,
+    /// `J^T W e`, and the step (solved in place from `-gradient`).
+    pub(crate) gradient: Vec<f64>,
+    pub(crate) step: Vec<f64>,
+    /// Diagonal added by the last damping.
+    damping: Vec<f64>,
+    symbolic: SymbolicCholesky<usize>,
+    l_values: Vec<f64>,
+    mem: MemBuffer,
+    par: Par,
+}
+
+fn parallelism(threads: usize) -> Par {
+    if threads <= 1 { Par::Seq } else { Par::rayon(threads) }
+}
+
+/// Node-index pairs joined by an edge with both ends free, sorted and unique.
+fn free_pairs(ends: &[(usize, usize)], fixed: &[bool]) -> Vec<(usize, usize)> {
+    let mut pairs: Vec<(usize, usize)> =
+        ends.iter().filter(|(i, j)| !fixed[*i] && !fixed[*j]).map(|&(i, j)| (i.min(j), i.max(j))).collect();
+    pairs.sort_unstable();
+    pairs.dedup();
+    pairs
+}
+
+/// Column pointers and (sorted) row indices of the transpose of a square CSC pattern.
+fn transpose_pattern(n: usize, col_ptr: &[usize], row_idx: &[usize]) -> (Vec<usize>, Vec<usize>) {
+    let mut count = vec![0usize; n + 1];
+    for &r in row_idx {
+        count[r + 1] += 1;
+    }
+    for c in 0..n {
+        count[c + 1] += count[c];
+    }
+    let mut next = count.clone();
+    let mut rows = vec![0usize; row_idx.len()];
+    for c in 0..n {
+        for &r in &row_idx[col_ptr[c]..col_ptr[c + 1]] {
+            rows[next[r]] = c;
+            next[r] += 1;
+        }
+    }
+    (count, rows)
+}
+
+impl<const D: usize> LinearSystem<D> {
+    /// Builds the pattern and symbolic factorisation for a graph with the given edge ends and fixed nodes.
+    pub(crate) fn new(
+        ends: &[(usize, usize)],
+        fixed: Vec<bool>,
+        revision: u64,
+        threads: usize,
+    ) -> Result<Self, GraphError> {
+        let n_nodes = fixed.len();
+        let pairs = free_pairs(ends, &fixed);
+        let free: Vec<usize> = (0..n_nodes).filter(|&i| !fixed[i]).collect();
+        let n_vars = free.len();
+        let mut natural = vec![NONE; n_nodes];
+        for (v, &i) in free.iter().enumerate() {
+            natural[i] = v;
+        }
+
+        // Fill-reducing order of the block graph (upper triangle with diagonal, column by column).
+        let mut adjacency: Vec<Vec<usize>> = vec![Vec::new(); n_vars];
+        for &(i, j) in &pairs {
+            let (a, b) = (natural[i], natural[j]);
+            adjacency[a.max(b)].push(a.min(b));
+        }
+        let mut b_col_ptr = Vec::with_capacity(n_vars + 1);
+        let mut b_row_idx = Vec::with_capacity(pairs.len() + n_vars);
+        b_col_ptr.push(0);
+        for (c, rows) in adjacency.iter_mut().enumerate() {
+            rows.sort_unstable();
+            b_row_idx.extend_from_slice(rows);
+            b_row_idx.push(c);
+            b_col_ptr.push(b_row_idx.len());
+        }
+        let mut perm = vec![0usize; n_vars];
+        let mut perm_inv = vec![0usize; n_vars];
+        if n_vars > 0 {
+            let block = SymbolicSparseColMatRef::new_checked(n_vars, n_vars, &b_col_ptr, None, &b_row_idx);
+            let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(n_vars, b_row_idx.len()))
+                .map_err(|_| GraphError::LinearSolver("out of memory for the ordering".into()))?;
+            amd::order(&mut perm, &mut perm_inv, block, amd::Control::default(), MemStack::new(&mut mem))
+                .map_err(|e| GraphError::LinearSolver(format!("ordering failed: {e:?}")))?;
+        }
+        // perm[new] = old, so the block of natural variable v goes to position perm_inv[v].
+        let var_of_node: Vec<usize> = natural.iter().map(|&v| if v == NONE { NONE } else { perm_inv[v] }).collect();
+
+        // Lower-triangle neighbours (larger ordered index) of every block column.
+        let mut below: Vec<Vec<usize>> = vec![Vec::new(); n_vars];
+        for &(i, j) in &pairs {
+            let (a, b) = (var_of_node[i], var_of_node[j]);
+            below[a.min(b)].push(a.max(b));
+        }
+        for rows in &mut below {
+            rows.sort_unstable();
+        }
+
+        let n = n_vars * D;
+        let mut col_ptr = Vec::with_capacity(n + 1);
+        let mut row_idx = Vec::new();
+        let mut diag_slots = vec![0; n];
+        col_ptr.push(0);
+        for (a, rows) in below.iter().enumerate() {
+            for k in 0..D {
+                diag_slots[a * D + k] = row_idx.len();
+                row_idx.extend(a * D + k..(a + 1) * D);
+                for &b in rows {
+                    row_idx.extend(b * D..(b + 1) * D);
+                }
+                col_ptr.push(row_idx.len());
+            }
+        }
+
+        // With the identity ordering faer's symbolic analysis reads the upper triangle whatever the side
+        // argument says, so it gets the transposed pattern; the numeric factorisation takes the lower one.
+        let (up_col_ptr, up_row_idx) = transpose_pattern(n, &col_ptr, &row_idx);
+        let pattern = SymbolicSparseColMatRef::new_checked(n, n, &up_col_ptr, None, &up_row_idx);
+        let symbolic = factorize_symbolic_cholesky(
+            pattern,
+            Side::Upper,
+            SymmetricOrdering::Identity,
+            CholeskySymbolicParams::default(),
+        )
+        .map_err(|e| GraphError::LinearSolver(format!("symbolic factorisation failed: {e:?}")))?;
+        let par = parallelism(threads);
+        let req = StackReq::or(
+            symbolic.factorize_numeric_llt_scratch::<f64>(par, Default::default()),
+            symbolic.solve_in_place_scratch::<f64>(1, par),
+        );
+        let mem = MemBuffer::try_new(req)
+            .map_err(|_| GraphError::LinearSolver("out of memory for the factorisation".into()))?;
+        let nnz = row_idx.len();
+        let mut system = Self {
+            fixed,
+            pairs,
+            revision,
+            var_of_node,
+            col_ptr,
+            row_idx,
+            values: vec![0.0; nnz],
+            damped: vec![0.0; nnz],
+            diag_slots,
+            edge_slots: Vec::new(),
+            gradient: vec![0.0; n],
+            step: vec![0.0; n],
+            damping: vec![0.0; n],
+            l_values: vec![0.0; symbolic.len_val()],
+            symbolic,
+            mem,
+            par,
+        };
+        system.map_edges(ends, &below);
+        Ok(system)
+    }
+
+    fn map_edges(&mut self, ends: &[(usize, usize)], below: &[Vec<usize>]) {
+        self.edge_slots = ends
+            .iter()
+            .map(|&(i, j)| {
+                let (var_i, var_j) = (self.var_of_node[i], self.var_of_node[j]);
+                let off_pos = if var_i == NONE || var_j == NONE {
+                    NONE
+                } else {
+                    let (a, b) = (var_i.min(var_j), var_i.max(var_j));
+                    below[a].binary_search(&b).expect("pair is in the pattern")
+                };
+                EdgeSlot { var_i, var_j, off_pos }
+            })
+            .collect();
+    }
+
+    fn below_lists(&self) -> Vec<Vec<usize>> {
+        let n_vars = self.n() / D;
+        let mut below: Vec<Vec<usize>> = vec![Vec::new(); n_vars];
+        for &(i, j) in &self.pairs {
+            let (a, b) = (self.var_of_node[i], self.var_of_node[j]);
+            below[a.min(b)].push(a.max(b));
+        }
+        for rows in &mut below {
+            rows.sort_unstable();
+        }
+        below
+    }
+
+    /// Brings the system up to date with the graph. Keeps the symbolic factorisation when the fixed nodes and
+    /// the set of joined node pairs are unchanged (new edges parallel to old ones, kernel changes); returns
+    /// whether it had to redo the analysis.
+    pub(crate) fn update(
+        this: &mut Option<Self>,
+        ends: &[(usize, usize)],
+        fixed: Vec<bool>,
+        revision: u64,
+        threads: usize,
+    ) -> Result<bool, GraphError> {
+        if let Some(s) = this.as_mut() {
+            if s.revision == revision && s.edge_slots.len() == ends.len() {
+                return Ok(false);
+            }
+            if s.fixed == fixed && s.pairs == free_pairs(ends, &fixed) {
+                let below = s.below_lists();
+                s.map_edges(ends, &below);
+                s.revision = revision;
+                return Ok(false);
+            }
+        }
+        *this = Some(Self::new(ends, fixed, revision, threads)?);
+        Ok(true)
+    }
+
+    pub(crate) fn n(&self) -> usize {
+        self.gradient.len()
+    }
+
+    /// The block (variable) index of a node, if it is free.
+    pub(crate) fn var(&self, node: usize) -> Option<usize> {
+        let v = self.var_of_node[node];
+        (v != NONE).then_some(v)
+    }
+
+    pub(crate) fn clear(&mut self) {
+        self.values.fill(0.0);
+        self.gradient.fill(0.0);
+    }
+
+    /// Adds one edge's weighted contribution: `J^T (w Omega) J` to the Hessian (with the Hessian weight
+    /// `w_hessian`) and `J^T (w Omega) e` to the gradient.
+    pub(crate) fn add_edge(
+        &mut self,
+        edge: usize,
+        jac_i: &SMatrix<f64, D, D>,
+        jac_j: &SMatrix<f64, D, D>,
+        omega_e: &SVector<f64, D>,
+        omega: &SMatrix<f64, D, D>,
+    ) {
+        let slot = self.edge_slots[edge];
+        let a_i = omega * jac_i;
+        let a_j = omega * jac_j;
+        if slot.var_i != NONE {
+            let g = jac_i.transpose() * omega_e;
+            self.add_gradient(slot.var_i, &g);
+            self.add_diagonal(slot.var_i, &(jac_i.transpose() * a_i));
+        }
+        if slot.var_j != NONE {
+            let g = jac_j.transpose() * omega_e;
+            self.add_gradient(slot.var_j, &g);
+            self.add_diagonal(slot.var_j, &(jac_j.transpose() * a_j));
+        }
+        if slot.off_pos != NONE {
+            // Stored block: rows of the higher-ordered variable, columns of the lower one.
+            let (col_var, block) = if slot.var_i < slot.var_j {
+                (slot.var_i, jac_j.transpose() * a_i)
+            } else {
+                (slot.var_j, jac_i.transpose() * a_j)
+            };
+            for k in 0..D {
+                let base = self.col_ptr[col_var * D + k] + (D - k) + slot.off_pos * D;
+                let dst = &mut self.values[base..base + D];
+                for r in 0..D {
+                    dst[r] += block[(r, k)];
+                }
+            }
+        }
+    }
+
+    fn add_gradient(&mut self, var: usize, g: &SVector<f64, D>) {
+        let dst = &mut self.gradient[var * D..(var + 1) * D];
+        for r in 0..D {
+            dst[r] += g[r];
+        }
+    }
+
+    fn add_diagonal(&mut self, var: usize, h: &SMatrix<f64, D, D>) {
+        for k in 0..D {
+            let base = self.diag_slots[var * D + k];
+            let dst = &mut self.values[base..base + (D - k)];
+            for r in k..D {
+                dst[r - k] += h[(r, k)];
+            }
+        }
+    }
+
+    /// Factorises `H + lambda * clamp(diag H)` (Gauss-Newton: `lambda = 0`) and solves for the step
+    /// `-(H + damping)^-1 g` into `self.step`. Returns false when the matrix is not numerically positive
+    /// definite (the caller raises the damping).
+    pub(crate) fn solve(&mut self, lambda: f64) -> Result<bool, GraphError> {
+        self.damped.copy_from_slice(&self.values);
+        for (k, &s) in self.diag_slots.iter().enumerate() {
+            let d = lambda * self.values[s].clamp(1e-6, 1e32);
+            self.damping[k] = d;
+            self.damped[s] += d;
+        }
+        let n = self.n();
+        if n == 0 {
+            return Ok(true);
+        }
+        let matrix = SparseColMatRef::new(
+            SymbolicSparseColMatRef::new_checked(n, n, &self.col_ptr, None, &self.row_idx),
+            &self.damped,
+        );
+        let stack = MemStack::new(&mut self.mem);
+        let factor = match self.symbolic.factorize_numeric_llt(
+            &mut self.l_values,
+            matrix,
+            Side::Lower,
+            LltRegularization::default(),
+            self.par,
+            stack,
+            Default::default(),
+        ) {
+            Ok(f) => f,
+            // Not numerically positive definite (faer's only failure once the workspace exists).
+            Err(_) => return Ok(false),
+        };
+        let factor: LltRef<'_, usize, f64> = factor;
+        for (s, g) in self.step.iter_mut().zip(&self.gradient) {
+            *s = -g;
+        }
+        let rhs = MatMut::from_column_major_slice_mut(&mut self.step, n, 1);
+        factor.solve_in_place_with_conj(Conj::No, rhs, self.par, MemStack::new(&mut self.mem));
+        Ok(self.step.iter().all(|v| v.is_finite()))
+    }
+
+    /// Decrease of the quadratic model for the last step: `-g^T d - d^T H d / 2 = d^T (damping d - g) / 2`.
+    pub(crate) fn predicted_decrease(&self) -> f64 {
+        let mut sum = 0.0;
+        for k in 0..self.n() {
+            let d = self.step[k];
+            sum += d * (self.damping[k] * d - self.gradient[k]);
+        }
+        0.5 * sum
+    }
+
+    pub(crate) fn gradient_norm_max(&self) -> f64 {
+        self.gradient.iter().fold(0.0f64, |m, v| m.max(v.abs()))
+    }
+
+    pub(crate) fn step_of(&self, var: usize) -> SVector<f64, D> {
+        SVector::<f64, D>::from_column_slice(&self.step[var * D..(var + 1) * D])
+    }
+
+    /// Number of stored nonzeros of the Hessian's lower triangle and of its Cholesky factor.
+    pub(crate) fn sizes(&self) -> (usize, usize) {
+        (self.values.len(), self.l_values.len())
+    }
+}

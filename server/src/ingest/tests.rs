@@ -1,0 +1,47 @@
+use std::path::Path;
+
+use super::*;
+
+fn repo_file(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel)
+}
+
+#[test]
+fn shipped_config_loads_and_builds_a_router_config() {
+    let c: ServerConfig = af_common::config::load(repo_file("configs/server.toml")).unwrap();
+    assert_eq!(c.fleet, "demo");
+    assert_eq!(c.zenoh.listen, vec!["tcp/0.0.0.0:7447".to_string()]);
+    assert!(!c.zenoh.multicast_scouting);
+    assert_eq!(c.limits, Limits::default());
+    assert_eq!(c.ingest, IngestConfig::default());
+    let z = zenoh_config(&c.zenoh, ZenohMode::Router).unwrap();
+    let text = format!("{z}");
+    assert!(text.contains("router"), "{text}");
+}
+
+#[test]
+fn unknown_and_bad_keys_are_named() {
+    let text = std::fs::read_to_string(repo_file("configs/server.toml")).unwrap();
+    let bad = text.replace("batch_messages =", "batch_msgs =");
+    let e = af_common::config::parse::<ServerConfig>(&bad, Path::new("s.toml")).unwrap_err().to_string();
+    assert!(e.contains("batch_msgs"), "{e}");
+    let bad = text.replace("listen = [\"tcp/0.0.0.0:7447\"]", "listen = [\"quic/0.0.0.0:7447\"]");
+    let e = af_common::config::parse::<ServerConfig>(&bad, Path::new("s.toml")).unwrap_err().to_string();
+    assert!(e.contains("zenoh.listen"), "{e}");
+    let bad = text.replace("fleet = \"demo\"", "fleet = \"de/mo\"");
+    let e = af_common::config::parse::<ServerConfig>(&bad, Path::new("s.toml")).unwrap_err().to_string();
+    assert!(e.contains("fleet"), "{e}");
+}
+
+#[test]
+fn commit_signal_wakes_waiters() {
+    let s = CommitSignal::default();
+    assert_eq!(s.wait_after(0, Duration::from_millis(10)), 0);
+    let s2 = s.clone();
+    let t = std::thread::spawn(move || s2.wait_after(0, Duration::from_secs(10)));
+    std::thread::sleep(Duration::from_millis(20));
+    s.publish(5);
+    assert_eq!(t.join().unwrap(), 5);
+    s.publish(3);
+    assert_eq!(s.latest(), 5, "ids only grow");
+}

@@ -1,0 +1,100 @@
+//! af-sim: multi-robot RGB-D and microphone-array dataset generator.
+use std::path::PathBuf;
+
+use af_sim::{LoadedScenario, Options, World};
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(version, about = "Generates multi-robot RGB-D + microphone-array datasets from scenario files")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Renders and simulates a scenario into a dataset folder (one sub-folder per robot, fleet.toml at the root).
+    Generate {
+        /// Scenario file, e.g. configs/scenarios/demo.toml.
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Output folder (created).
+        #[arg(long)]
+        out: PathBuf,
+        /// Random seed (default: the scenario's `seed`). The same seed gives the same bytes.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// No progress bars.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Checks a scenario and prints its statistics: paths, occlusion by moving bodies, shared viewpoints.
+    Check {
+        #[arg(long)]
+        scenario: PathBuf,
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Sampling interval, seconds.
+        #[arg(long, default_value_t = 0.5)]
+        step: f64,
+        /// Also draw a top-down map of the room and the paths into this PNG.
+        #[arg(long)]
+        map: Option<PathBuf>,
+    },
+    /// Prints rendering frames per second and the audio real-time factor.
+    Bench {
+        #[arg(long, default_value = "configs/scenarios/demo.toml")]
+        scenario: PathBuf,
+        /// Frames to render.
+        #[arg(long, default_value_t = 60)]
+        frames: usize,
+        #[arg(long)]
+        seed: Option<u64>,
+    },
+}
+
+fn main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Generate { scenario, out, seed, quiet } => {
+            let loaded = LoadedScenario::load(&scenario)?;
+            let seed = seed.unwrap_or(loaded.scenario.seed);
+            let s = af_sim::generate(&loaded, &out, &Options { seed, progress: !quiet })
+                .with_context(|| format!("generating {} into {}", scenario.display(), out.display()))?;
+            for r in &s.robots {
+                println!(
+                    "{}: {} frames, moving bodies cover {:.1} % of the image on average, {:.1} % at most{}",
+                    r.id,
+                    r.frames,
+                    100.0 * r.mean_dynamic,
+                    100.0 * r.max_dynamic,
+                    if r.clipped_samples > 0 { format!(", {} audio samples clipped", r.clipped_samples) } else { String::new() }
+                );
+            }
+            match &s.speech_from {
+                Some(d) => println!("speech from recordings in {}", d.display()),
+                None => println!("speech (if any) synthesised"),
+            }
+            println!("audio {:.1} s, rendering and writing {:.1} s; dataset in {}", s.audio_seconds, s.render_seconds, out.display());
+        }
+        Command::Check { scenario, seed, step, map } => {
+            let loaded = LoadedScenario::load(&scenario)?;
+            let world = World::build(&loaded, seed.unwrap_or(loaded.scenario.seed))?;
+            println!("{}: valid; {} robots, {} people, {} sources", scenario.display(), world.robots.len(), world.people.len(), world.sources.len());
+            anyhow::ensure!(step > 0.0, "--step must be positive");
+            if let Some(m) = &map {
+                af_sim::map::write_map(&world, m)?;
+                println!("map written to {}", m.display());
+            }
+            print!("{}", af_sim::stats::compute(&world, step, 4));
+        }
+        Command::Bench { scenario, frames, seed } => {
+            let loaded = LoadedScenario::load(&scenario)?;
+            anyhow::ensure!(frames > 0, "--frames must be positive");
+            let report = af_sim::bench::run(&loaded, frames, seed.unwrap_or(loaded.scenario.seed))?;
+            print!("{report}");
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,479 @@
+//! Surface textures: procedural patterns baked into mip-mapped images, and images loaded from files.
+//!
+//! Patterns are multi-scale so that ORB finds corners at every pyramid level and every viewing distance:
+//! value-noise fBm over several octaves, checkers, tiles and bricks with jittered colours and grout, wood
+//! planks, and posters of random shapes and text-like lines. Everything is baked once into a tileable
+//! power-of-two image and its mip chain; the renderer picks a level from the pixel's footprint on the surface
+//! (trilinear filtering), so distant and grazing surfaces are filtered instead of aliasing into noise.
+
+use std::path::Path;
+
+use rand::Rng;
+
+use crate::rng::{self, Purpose};
+use crate::scenario::{MaterialConfig, Pattern};
+use crate::SimError;
+
+/// One level of a mip chain, RGB stored as 8-bit with a padding byte for aligned fetches.
+#[derive(Debug, Clone)]
+struct Level {
+    size: usize,
+    data: Vec<[u8; 4]>,
+}
+
+/// A mip-mapped, wrapping texture mapped onto surfaces in metres.
+#[derive(Debug, Clone)]
+pub struct Texture {
+    levels: Vec<Level>,
+    /// Metres per texel of level 0 along u and v.
+    texel: [f64; 2],
+    /// Whether u, v repeat (patterns) or clamp to the edge (posters and images on a single face).
+    wrap: bool,
+}
+
+impl Texture {
+    /// Builds a texture from level-0 texels (`size` x `size`, `size` a power of two) covering `extent`
+    /// metres along u and v.
+    pub fn from_texels(size: usize, texels: Vec<[f32; 3]>, extent: [f64; 2], wrap: bool) -> Self {
+        assert!(size.is_power_of_two() && texels.len() == size * size);
+        let to8 = |c: &[f32; 3]| {
+            let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+            [q(c[0]), q(c[1]), q(c[2]), 0]
+        };
+        let mut levels = vec![Level { size, data: texels.iter().map(to8).collect() }];
+        // Box-filtered chain computed from float data so rounding does not accumulate down the levels.
+        let mut cur = texels;
+        let mut n = size;
+        while n > 1 {
+            let m = n / 2;
+            let mut next = vec![[0f32; 3]; m * m];
+            for y in 0..m {
+                for x in 0..m {
+                    let mut acc = [0f32; 3];
+                    for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                        let c = cur[(2 * y + dy) * n + 2 * x + dx];
+                        for k in 0..3 {
+                            acc[k] += 0.25 * c[k];
+                        }
+                    }
+                    next[y * m + x] = acc;
+                }
+            }
+            levels.push(Level { size: m, data: next.iter().map(to8).collect() });
+            cur = next;
+            n = m;
+        }
+        Self { levels, texel: [extent[0] / size as f64, extent[1] / size as f64], wrap }
+    }
+
+    /// Colour in [0, 1] at (u, v) metres for a pixel whose footprint on the surface is `footprint` metres.
+    #[inline]
+    pub fn sample(&self, u: f64, v: f64, footprint: f64) -> [f32; 3] {
+        let texel = self.texel[0].min(self.texel[1]);
+        let lod = (footprint / texel).max(1e-9).log2().clamp(0.0, (self.levels.len() - 1) as f64);
+        let l0 = lod.floor() as usize;
+        let f = (lod - l0 as f64) as f32;
+        let a = self.bilinear(l0, u, v);
+        if f < 1e-3 || l0 + 1 >= self.levels.len() {
+            return a;
+        }
+        let b = self.bilinear(l0 + 1, u, v);
+        [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, a[2] + (b[2] - a[2]) * f]
+    }
+
+    #[inline]
+    fn bilinear(&self, level: usize, u: f64, v: f64) -> [f32; 3] {
+        let lv = &self.levels[level];
+        let n = lv.size;
+        let scale = (1usize << level) as f64;
+        let x = u / (self.texel[0] * scale) - 0.5;
+        let y = v / (self.texel[1] * scale) - 0.5;
+        let (xf, yf) = (x.floor(), y.floor());
+        let (fx, fy) = ((x - xf) as f32, (y - yf) as f32);
+        let (xi, yi) = (xf as i64, yf as i64);
+        let idx = |i: i64| -> usize {
+            if self.wrap {
+                (i & (n as i64 - 1)) as usize
+            } else {
+                i.clamp(0, n as i64 - 1) as usize
+            }
+        };
+        let (x0, x1, y0, y1) = (idx(xi), idx(xi + 1), idx(yi), idx(yi + 1));
+        let t00 = lv.data[y0 * n + x0];
+        let t10 = lv.data[y0 * n + x1];
+        let t01 = lv.data[y1 * n + x0];
+        let t11 = lv.data[y1 * n + x1];
+        let mut out = [0f32; 3];
+        for k in 0..3 {
+            let top = t00[k] as f32 + (t10[k] as f32 - t00[k] as f32) * fx;
+            let bot = t01[k] as f32 + (t11[k] as f32 - t01[k] as f32) * fx;
+            out[k] = (top + (bot - top) * fy) * (1.0 / 255.0);
+        }
+        out
+    }
+
+    /// Mean colour of the whole texture (its coarsest level).
+    pub fn mean(&self) -> [f32; 3] {
+        let c = self.levels[self.levels.len() - 1].data[0];
+        [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]
+    }
+}
+
+/// Hash of integer lattice coordinates to [0, 1).
+#[inline]
+pub fn lattice(ix: i64, iy: i64, seed: u64) -> f64 {
+    let h = rng::mix(seed ^ rng::mix((ix as u64).wrapping_mul(0x1656_67B1_9E37_79F9) ^ (iy as u64)));
+    (h >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+#[inline]
+fn fade(t: f64) -> f64 {
+    t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
+}
+
+/// Value noise in [0, 1) with lattice cells of unit size; `period` (cells) makes it tile, 0 for none.
+#[inline]
+pub fn value_noise(x: f64, y: f64, seed: u64, period: i64) -> f64 {
+    let (xf, yf) = (x.floor(), y.floor());
+    let (ix, iy) = (xf as i64, yf as i64);
+    let (fx, fy) = (fade(x - xf), fade(y - yf));
+    let w = |i: i64| if period > 0 { i.rem_euclid(period) } else { i };
+    let a = lattice(w(ix), w(iy), seed);
+    let b = lattice(w(ix + 1), w(iy), seed);
+    let c = lattice(w(ix), w(iy + 1), seed);
+    let d = lattice(w(ix + 1), w(iy + 1), seed);
+    let top = a + (b - a) * fx;
+    let bot = c + (d - c) * fx;
+    top + (bot - top) * fy
+}
+
+/// Tileable fBm over `tile` metres from feature size `coarse` down to `fine` metres, in about [0, 1].
+fn fbm(x: f64, y: f64, tile: f64, coarse: f64, fine: f64, seed: u64) -> f64 {
+    let mut scale = coarse;
+    let (mut acc, mut norm, mut amp) = (0.0, 0.0, 1.0);
+    let mut octave = 0u64;
+    while scale >= fine * 0.999 && octave < 12 {
+        let period = (tile / scale).round().max(1.0);
+        let cell = tile / period;
+        acc += amp * value_noise(x / cell, y / cell, seed.wrapping_add(octave * 7919), period as i64);
+        norm += amp;
+        amp *= 0.6;
+        scale *= 0.5;
+        octave += 1;
+    }
+    if norm > 0.0 { acc / norm } else { 0.5 }
+}
+
+fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
+    [a[0] + (b[0] - a[0]) * t, a[1] + (b[1] - a[1]) * t, a[2] + (b[2] - a[2]) * t]
+}
+
+fn scale3(a: [f64; 3], s: f64) -> [f64; 3] {
+    [a[0] * s, a[1] * s, a[2] * s]
+}
+
+/// Bakes a material into a texture. `extent` is the face size for single-face materials (posters, images);
+/// repeating patterns use the material's `tile`. `variant` distinguishes bakes of one material (posters).
+pub fn bake(
+    m: &MaterialConfig,
+    size: usize,
+    seed: u64,
+    variant: u64,
+    extent: Option<[f64; 2]>,
+    base_dir: &Path,
+) -> Result<Texture, SimError> {
+    let mseed = rng::mix(seed ^ rng::mix(variant.wrapping_add(0xA5A5)));
+    match m.pattern {
+        Pattern::Image => {
+            let path = m.image.as_ref().map(|p| base_dir.join(p)).unwrap_or_default();
+            let file = pick_image(&path, mseed)?;
+            let img = image::open(&file)
+                .map_err(|e| SimError::Image { path: file.clone(), message: e.to_string() })?
+                .to_rgb8();
+            let resized = image::imageops::resize(&img, size as u32, size as u32, image::imageops::FilterType::Triangle);
+            // Image rows go top-down; v grows upwards on walls, so row 0 is the top of the face.
+            let texels: Vec<[f32; 3]> = (0..size * size)
+                .map(|i| {
+                    let (x, y) = (i % size, size - 1 - i / size);
+                    let p = resized.get_pixel(x as u32, y as u32);
+                    [p[0] as f32 / 255.0, p[1] as f32 / 255.0, p[2] as f32 / 255.0]
+                })
+                .collect();
+            let e = extent.unwrap_or([m.tile, m.tile]);
+            Ok(Texture::from_texels(size, texels, e, false))
+        }
+        Pattern::Poster => {
+            let e = extent.unwrap_or([m.tile, m.tile]);
+            Ok(Texture::from_texels(size, poster(m, size, e, mseed), e, false))
+        }
+        _ => {
+            let tile = m.tile;
+            let texel = tile / size as f64;
+            let mut out = vec![[0f32; 3]; size * size];
+            let mut rng_layout = rng::stream(seed, Purpose::Texture, variant, 0);
+            let layout_seed = rng_layout.next_u64();
+            for y in 0..size {
+                for x in 0..size {
+                    let (u, v) = ((x as f64 + 0.5) * texel, (y as f64 + 0.5) * texel);
+                    let c = pattern_color(m, u, v, tile, texel, layout_seed);
+                    // Fine multiplicative grain at scales the main pattern does not cover.
+                    let g = fbm(u, v, tile, (m.scale * 0.25).max(4.0 * texel), 2.0 * texel, mseed ^ 0x5151);
+                    let d = 1.0 + m.detail * 1.6 * (g - 0.5);
+                    out[y * size + x] = [(c[0] * d) as f32, (c[1] * d) as f32, (c[2] * d) as f32];
+                }
+            }
+            Ok(Texture::from_texels(size, out, [tile, tile], true))
+        }
+    }
+}
+
+/// Picks an image: the file itself, or one of the folder's PNG/JPEG files chosen by `seed`.
+fn pick_image(path: &Path, seed: u64) -> Result<std::path::PathBuf, SimError> {
+    if path.is_dir() {
+        let mut files: Vec<_> = std::fs::read_dir(path)
+            .map_err(|source| SimError::Io { path: path.to_path_buf(), source })?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .is_some_and(|e| matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg"))
+            })
+            .collect();
+        files.sort();
+        if files.is_empty() {
+            return Err(SimError::Image { path: path.to_path_buf(), message: "no PNG or JPEG files in folder".into() });
+        }
+        Ok(files[(seed % files.len() as u64) as usize].clone())
+    } else {
+        Ok(path.to_path_buf())
+    }
+}
+
+fn palette(m: &MaterialConfig, i: usize) -> [f64; 3] {
+    m.colors[i % m.colors.len()]
+}
+
+fn pattern_color(m: &MaterialConfig, u: f64, v: f64, tile: f64, texel: f64, seed: u64) -> [f64; 3] {
+    let s = m.scale;
+    match m.pattern {
+        Pattern::Solid => palette(m, 0),
+        Pattern::Noise => {
+            let n = fbm(u, v, tile, s, 2.0 * texel, seed);
+            let t = ((n - 0.5) * 2.2 + 0.5).clamp(0.0, 1.0);
+            let mut c = lerp3(palette(m, 0), palette(m, 1), t);
+            if m.colors.len() > 2 {
+                // Sparse blotches of the third colour give blob corners at the coarse scale.
+                let b = fbm(u + 17.0, v + 5.0, tile, s * 0.5, s * 0.125, seed ^ 0x77);
+                if b > 0.62 {
+                    c = lerp3(c, palette(m, 2), ((b - 0.62) * 8.0).min(1.0));
+                }
+            }
+            c
+        }
+        Pattern::Checker => {
+            let period = (tile / s).round().max(2.0) as i64 & !1;
+            let cell = tile / period as f64;
+            let (ix, iy) = ((u / cell).floor() as i64, (v / cell).floor() as i64);
+            let base = palette(m, ((ix + iy).rem_euclid(2)) as usize);
+            scale3(base, 0.85 + 0.3 * lattice(ix.rem_euclid(period), iy.rem_euclid(period), seed))
+        }
+        Pattern::Tiles => {
+            let period = (tile / s).round().max(1.0) as i64;
+            let cell = tile / period as f64;
+            let (fx, fy) = (u / cell, v / cell);
+            let (ix, iy) = (fx.floor() as i64, fy.floor() as i64);
+            let (gx, gy) = (fx - ix as f64, fy - iy as f64);
+            let grout = 0.035;
+            if gx < grout || gy < grout || m.colors.len() < 2 {
+                return palette(m, m.colors.len() - 1);
+            }
+            let h = lattice(ix.rem_euclid(period), iy.rem_euclid(period), seed);
+            let k = (h * (m.colors.len() - 1) as f64) as usize;
+            scale3(palette(m, k), 0.85 + 0.3 * lattice(iy, ix, seed ^ 3))
+        }
+        Pattern::Bricks => {
+            let len = tile / (tile / s).round().max(1.0);
+            let rows = (tile / (s / 3.0)).round().max(2.0) as i64 & !1;
+            let h = tile / rows as f64;
+            let row = (v / h).floor() as i64;
+            let shift = if row.rem_euclid(2) == 1 { 0.5 * len } else { 0.0 };
+            let uu = (u + shift).rem_euclid(tile);
+            let col = (uu / len).floor() as i64;
+            let (gx, gy) = (uu / len - col as f64, v / h - row as f64);
+            let mortar = 0.04;
+            if gx < mortar * h / len * 2.0 || gy < mortar * 2.0 || m.colors.len() < 2 {
+                return palette(m, m.colors.len() - 1);
+            }
+            let r = lattice(col, row.rem_euclid(rows), seed);
+            let k = (r * (m.colors.len() - 1) as f64) as usize;
+            scale3(palette(m, k), 0.8 + 0.4 * lattice(row, col, seed ^ 9))
+        }
+        Pattern::Planks => {
+            let n = (tile / s).round().max(1.0) as i64;
+            let w = tile / n as f64;
+            let plank = (v / w).floor() as i64;
+            // Each plank row has seams at its own random offsets, planks 1/4 to 1/2 of the tile long.
+            let off = lattice(plank.rem_euclid(n), 0, seed) * tile;
+            let seg_len = tile / (2.0 + (lattice(plank.rem_euclid(n), 1, seed) * 3.0).floor());
+            let uu = (u + off).rem_euclid(tile);
+            let seg = (uu / seg_len).floor() as i64;
+            let gv = v / w - plank as f64;
+            if gv < 0.02 || (uu / seg_len - seg as f64) < 0.004 {
+                return scale3(palette(m, 0), 0.45);
+            }
+            let k = (lattice(seg, plank.rem_euclid(n), seed ^ 5) * m.colors.len() as f64) as usize;
+            // Grain: noise stretched along the plank, banded.
+            let g = fbm(u * 0.15 + plank as f64 * 1.7, v, tile, w * 0.5, 2.0 * texel, seed ^ 11);
+            let band = 0.5 + 0.5 * (g * 40.0).sin();
+            scale3(palette(m, k), 0.8 + 0.25 * band)
+        }
+        Pattern::Poster | Pattern::Image => unreachable!("single-face materials are baked separately"),
+    }
+}
+
+/// A poster: random rectangles, discs, triangles, stripe blocks and lines of "text" on the background
+/// colour, rasterised with 4x4 supersampling. Shapes are placed in metres within the `extent` face.
+fn poster(m: &MaterialConfig, size: usize, extent: [f64; 2], seed: u64) -> Vec<[f32; 3]> {
+    enum Shape {
+        Rect { x0: f64, y0: f64, x1: f64, y1: f64 },
+        Disc { cx: f64, cy: f64, r: f64 },
+        Tri { p: [[f64; 2]; 3] },
+        Stripes { x0: f64, y0: f64, x1: f64, y1: f64, period: f64 },
+    }
+    let mut r = rng::stream(seed, Purpose::Texture, 0x9057, 0);
+    let (w, h) = (extent[0], extent[1]);
+    let mut shapes: Vec<(Shape, [f64; 3])> = Vec::new();
+    let pick = |r: &mut rand_chacha::ChaCha8Rng| {
+        let k = 1 + (r.next_u32() as usize) % (m.colors.len().max(2) - 1);
+        let c = palette(m, k);
+        scale3(c, rng::uniform_in(r, 0.7, 1.15))
+    };
+    let big = w.min(h);
+    for _ in 0..28 {
+        let kind = r.next_u32() % 4;
+        let c = pick(&mut r);
+        let cx = rng::uniform(&mut r) * w;
+        let cy = rng::uniform(&mut r) * h;
+        let sz = big * rng::uniform_in(&mut r, 0.04, 0.3);
+        let s = match kind {
+            0 => Shape::Rect { x0: cx - sz, y0: cy - sz * rng::uniform_in(&mut r, 0.3, 1.0), x1: cx + sz, y1: cy + sz * 0.5 },
+            1 => Shape::Disc { cx, cy, r: sz * 0.6 },
+            2 => {
+                let mut p = [[0.0; 2]; 3];
+                for q in p.iter_mut() {
+                    *q = [cx + rng::uniform_in(&mut r, -sz, sz), cy + rng::uniform_in(&mut r, -sz, sz)];
+                }
+                Shape::Tri { p }
+            }
+            _ => Shape::Stripes { x0: cx - sz, y0: cy - sz, x1: cx + sz, y1: cy + sz, period: sz * rng::uniform_in(&mut r, 0.15, 0.4) },
+        };
+        shapes.push((s, c));
+    }
+    // Text-like lines: rows of short dark words, the strongest source of small-scale corners.
+    let dark = scale3(palette(m, m.colors.len().max(2) - 1), 0.25);
+    let line_h = big * 0.025;
+    let mut y = h * 0.06;
+    while y < h * 0.35 {
+        let mut x = w * 0.06;
+        while x < w * 0.9 {
+            let len = line_h * rng::uniform_in(&mut r, 1.0, 5.0);
+            shapes.push((Shape::Rect { x0: x, y0: y, x1: (x + len).min(w * 0.94), y1: y + line_h }, dark));
+            x += len + line_h * 0.8;
+        }
+        y += line_h * 2.2;
+    }
+    let inside = |s: &Shape, x: f64, y: f64| -> bool {
+        match *s {
+            Shape::Rect { x0, y0, x1, y1 } => x >= x0 && x <= x1 && y >= y0 && y <= y1,
+            Shape::Disc { cx, cy, r } => (x - cx).powi(2) + (y - cy).powi(2) <= r * r,
+            Shape::Tri { p } => {
+                let e = |a: [f64; 2], b: [f64; 2]| (b[0] - a[0]) * (y - a[1]) - (b[1] - a[1]) * (x - a[0]);
+                let (d0, d1, d2) = (e(p[0], p[1]), e(p[1], p[2]), e(p[2], p[0]));
+                (d0 >= 0.0 && d1 >= 0.0 && d2 >= 0.0) || (d0 <= 0.0 && d1 <= 0.0 && d2 <= 0.0)
+            }
+            Shape::Stripes { x0, y0, x1, y1, period } => {
+                x >= x0 && x <= x1 && y >= y0 && y <= y1 && ((x + y) / period).rem_euclid(2.0) < 1.0
+            }
+        }
+    };
+    let bg = palette(m, 0);
+    let border = big * 0.02;
+    let mut out = vec![[0f32; 3]; size * size];
+    let ss = 4;
+    for iy in 0..size {
+        for ix in 0..size {
+            let mut acc = [0.0f64; 3];
+            for sy in 0..ss {
+                for sx in 0..ss {
+                    let x = (ix as f64 + (sx as f64 + 0.5) / ss as f64) * w / size as f64;
+                    let y = (iy as f64 + (sy as f64 + 0.5) / ss as f64) * h / size as f64;
+                    let mut c = if x < border || y < border || x > w - border || y > h - border { dark } else { bg };
+                    for (s, col) in &shapes {
+                        if inside(s, x, y) {
+                            c = *col;
+                        }
+                    }
+                    for k in 0..3 {
+                        acc[k] += c[k];
+                    }
+                }
+            }
+            let n = (ss * ss) as f64;
+            out[iy * size + ix] = [(acc[0] / n) as f32, (acc[1] / n) as f32, (acc[2] / n) as f32];
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn material(pattern: Pattern) -> MaterialConfig {
+        MaterialConfig {
+            pattern,
+            colors: vec![[0.8, 0.7, 0.6], [0.2, 0.25, 0.3], [0.9, 0.2, 0.1]],
+            scale: 0.3,
+            detail: 0.3,
+            tile: 2.0,
+            image: None,
+        }
+    }
+
+    #[test]
+    fn mip_levels_preserve_the_mean_and_far_lookups_are_smooth() {
+        let m = material(Pattern::Checker);
+        let t = bake(&m, 256, 1, 0, None, Path::new(".")).unwrap();
+        let mean = t.mean();
+        // A footprint larger than the whole tile returns (nearly) the mean, wherever it is sampled.
+        for k in 0..20 {
+            let c = t.sample(k as f64 * 0.37, k as f64 * 0.11, 10.0);
+            for ch in 0..3 {
+                assert!((c[ch] - mean[ch]).abs() < 0.01, "{c:?} vs {mean:?}");
+            }
+        }
+        // At texel footprint the checker is sharp: both colours appear.
+        let a = t.sample(0.1, 0.1, 0.001);
+        let b = t.sample(0.1 + 2.0 / 6.0 * 1.0, 0.1, 0.001);
+        assert!((a[0] - b[0]).abs() > 0.2, "{a:?} {b:?}");
+    }
+
+    #[test]
+    fn patterns_tile_seamlessly() {
+        // Neighbouring texels across the wrap seam differ no more than neighbours inside the texture do.
+        for p in [Pattern::Noise, Pattern::Tiles, Pattern::Bricks, Pattern::Planks, Pattern::Checker] {
+            let m = material(p);
+            let n = 256;
+            let t = bake(&m, n, 3, 0, None, Path::new(".")).unwrap();
+            let texel = 2.0 / n as f64;
+            let at = |i: usize, j: usize| t.sample((i as f64 + 0.5) * texel, (j as f64 + 0.5) * texel, 1e-6);
+            let diff = |a: [f32; 3], b: [f32; 3]| (0..3).map(|k| (a[k] - b[k]).abs()).sum::<f32>();
+            // Sums over a whole column (row) across the seam and, for comparison, the largest such sum between
+            // neighbouring interior columns (rows): grid patterns have a boundary at the seam by construction.
+            let col = |a: usize, b: usize| (0..n).map(|j| diff(at(a, j), at(b, j)) + diff(at(j, a), at(j, b))).sum::<f32>();
+            let seam = col(n - 1, 0);
+            let inner = (1..n).map(|i| col(i - 1, i)).fold(0.0f32, f32::max);
+            assert!(seam <= 1.2 * inner, "{p:?}: seam {seam} vs interior {inner}");
+        }
+    }
+}

@@ -1,0 +1,3 @@
+//! Helpers shared by the cross-crate integration tests.
+
+pub mod fleet_link;
