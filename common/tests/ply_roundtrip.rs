@@ -168,46 +168,13 @@ fn announced_size_is_checked_against_the_file_before_allocating() {
 
 #[test]
 fn writer_rejects_inconsistent_clouds() {
-    let mut out = Vec::new();
-    let c = PointCloud {
-        points: vec![[0.0; 3]; 2],
-        colors: Some(vec![[0; 3]]),
+    let write = |points: Vec<[f64; 3]>, colors, scalar| {
+        let c = PointCloud { points, colors };
+        write_ply(Vec::new(), &c, PlyFormat::BinaryLittleEndian, scalar)
     };
-    let e = write_ply(&mut out, &c, PlyFormat::Ascii, PlyScalar::Float).unwrap_err();
+    let e = write(vec![[0.0; 3]; 2], Some(vec![[0; 3]]), PlyScalar::Float).unwrap_err();
     assert!(e.to_string().contains("1 colours for 2 points"), "{e}");
-    let c = PointCloud {
-        points: vec![[0.0, f64::NAN, 0.0]],
-        colors: None,
-    };
-    assert!(
-        write_ply(
-            &mut out,
-            &c,
-            PlyFormat::BinaryLittleEndian,
-            PlyScalar::Double
-        )
-        .is_err()
-    );
-    let c = PointCloud {
-        points: vec![[1e300, 0.0, 0.0]],
-        colors: None,
-    };
-    assert!(
-        write_ply(
-            &mut out,
-            &c,
-            PlyFormat::BinaryLittleEndian,
-            PlyScalar::Float
-        )
-        .is_err()
-    );
-    assert!(
-        write_ply(
-            &mut out,
-            &c,
-            PlyFormat::BinaryLittleEndian,
-            PlyScalar::Double
-        )
-        .is_ok()
-    );
+    assert!(write(vec![[0.0, f64::NAN, 0.0]], None, PlyScalar::Double).is_err());
+    assert!(write(vec![[1e300, 0.0, 0.0]], None, PlyScalar::Float).is_err());
+    assert!(write(vec![[1e300, 0.0, 0.0]], None, PlyScalar::Double).is_ok());
 }

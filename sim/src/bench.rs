@@ -10,6 +10,26 @@ use crate::scenario::LoadedScenario;
 use crate::world::World;
 use crate::SimError;
 
+/// CPU time of this process (all threads, finished ones included) in seconds, from /proc/self/stat; `None`
+/// where that is unavailable. The machine is shared, so CPU time is the figure that does not depend on load.
+pub fn cpu_seconds() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the 14th and 15th fields overall.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    // USER_HZ is 100 on every Linux ABI.
+    Some(ticks / 100.0)
+}
+
+/// Wall and CPU seconds of a closure.
+fn timed(f: impl FnOnce()) -> (f64, Option<f64>) {
+    let (t0, c0) = (Instant::now(), cpu_seconds());
+    f();
+    let wall = t0.elapsed().as_secs_f64();
+    (wall, c0.and_then(|c0| cpu_seconds().map(|c1| c1 - c0)))
+}
+
 /// Bench figures.
 #[derive(Debug, Clone)]
 pub struct BenchReport {
@@ -17,17 +37,26 @@ pub struct BenchReport {
     pub height: u32,
     pub frames: usize,
     pub threads: usize,
+    /// Frames per second of wall time with `threads` threads and with one.
     pub fps: f64,
     pub fps_one_thread: f64,
-    /// PNG encoding of one frame's colour, depth and mask, milliseconds.
+    /// CPU milliseconds per frame with `threads` threads and with one (None without /proc).
+    pub cpu_ms: Option<f64>,
+    pub cpu_ms_one_thread: Option<f64>,
+    /// PNG encoding of one frame's colour, depth and mask, CPU (else wall) milliseconds.
     pub png_ms: f64,
     pub audio_seconds: f64,
     pub sources: usize,
     pub channels: usize,
+    /// Seconds to generate every source signal of the scenario.
     pub signal_seconds: f64,
-    /// Seconds of audio for one array (all the sources it hears, noise included) per second of compute.
+    /// Seconds of audio for one array (all the sources it hears, noise included) per second of wall time,
+    /// and per CPU second.
     pub audio_rtf: f64,
+    pub audio_rtf_cpu: Option<f64>,
     pub audio_rtf_one_thread: f64,
+    /// 1-minute load average when the bench ended.
+    pub load: Option<f64>,
 }
 
 /// Runs the benchmark on a scenario: `frames` frames of robot 0 spread over the scenario, then robot 0's whole
@@ -40,38 +69,46 @@ pub fn run(loaded: &LoadedScenario, frames: usize, seed: u64) -> Result<BenchRep
     let time_render = |r: &Renderer| {
         // One warm-up frame touches the textures.
         let _ = r.render_robot(0, 0, times[0]);
-        let t0 = Instant::now();
-        for (k, &t) in times.iter().enumerate() {
-            std::hint::black_box(r.render_robot(0, k as u64, t));
-        }
-        frames as f64 / t0.elapsed().as_secs_f64()
+        let (wall, cpu) = timed(|| {
+            for (k, &t) in times.iter().enumerate() {
+                std::hint::black_box(r.render_robot(0, k as u64, t));
+            }
+        });
+        (frames as f64 / wall, cpu.map(|c| 1e3 * c / frames as f64))
     };
-    let fps = time_render(&Renderer::new(&world));
-    let fps_one_thread = time_render(&Renderer::new(&world).with_threads(1));
+    let (fps, cpu_ms) = time_render(&Renderer::new(&world));
+    let (fps_one_thread, cpu_ms_one_thread) = time_render(&Renderer::new(&world).with_threads(1));
 
     let frame = Renderer::new(&world).render_robot(0, 0, times[0]);
     let dir = std::env::temp_dir().join(format!("af-sim-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).map_err(|source| SimError::Io { path: dir.clone(), source })?;
     let reps = 10;
-    let t0 = Instant::now();
-    for _ in 0..reps {
-        dataset::write_png(&dir.join("rgb.png"), frame.width, frame.height, PngData::Rgb8(&frame.rgb))?;
-        dataset::write_png(&dir.join("depth.png"), frame.width, frame.height, PngData::Grey16(&frame.depth))?;
-        dataset::write_png(&dir.join("mask.png"), frame.width, frame.height, PngData::Grey8(&frame.mask))?;
-    }
-    let png_ms = t0.elapsed().as_secs_f64() * 1e3 / reps as f64;
+    let mut res: Result<(), SimError> = Ok(());
+    let (wall, cpu) = timed(|| {
+        for _ in 0..reps {
+            if res.is_ok() {
+                res = dataset::write_png(&dir.join("rgb.png"), frame.width, frame.height, PngData::Rgb8(&frame.rgb))
+                    .and_then(|_| dataset::write_png(&dir.join("depth.png"), frame.width, frame.height, PngData::Grey16(&frame.depth)))
+                    .and_then(|_| dataset::write_png(&dir.join("mask.png"), frame.width, frame.height, PngData::Grey8(&frame.mask)));
+            }
+        }
+    });
+    res?;
+    let png_ms = cpu.unwrap_or(wall) * 1e3 / reps as f64;
     let _ = std::fs::remove_dir_all(&dir);
 
     let t0 = Instant::now();
     let scene = AudioScene::new(&world, loaded)?;
     let signal_seconds = t0.elapsed().as_secs_f64();
     let time_audio = |threads: usize| {
-        let t0 = Instant::now();
-        std::hint::black_box(scene.record(0, threads));
-        dur / t0.elapsed().as_secs_f64()
+        let (wall, cpu) = timed(|| {
+            std::hint::black_box(scene.record(0, threads));
+        });
+        (dur / wall, cpu.map(|c| dur / c))
     };
-    let audio_rtf = time_audio(threads);
-    let audio_rtf_one_thread = time_audio(1);
+    let (audio_rtf, audio_rtf_cpu) = time_audio(threads);
+    let (audio_rtf_one_thread, _) = time_audio(1);
+    let load = std::fs::read_to_string("/proc/loadavg").ok().and_then(|s| s.split_whitespace().next()?.parse().ok());
     let cam = world.device.camera;
     Ok(BenchReport {
         width: cam.width,
@@ -80,34 +117,53 @@ pub fn run(loaded: &LoadedScenario, frames: usize, seed: u64) -> Result<BenchRep
         threads,
         fps,
         fps_one_thread,
+        cpu_ms,
+        cpu_ms_one_thread,
         png_ms,
         audio_seconds: dur,
         sources: scene.heard_by(0).len(),
         channels: world.device.microphones.positions.len(),
         signal_seconds,
         audio_rtf,
+        audio_rtf_cpu,
         audio_rtf_one_thread,
+        load,
     })
 }
 
 impl std::fmt::Display for BenchReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let ms = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.1} ms"));
         writeln!(
             f,
-            "render {}x{}: {:.1} RGB-D frames/s on {} threads ({:.1} on 1 thread, x{:.2}); {} frames",
-            self.width,
-            self.height,
-            self.fps,
-            self.threads,
-            self.fps_one_thread,
-            self.fps / self.fps_one_thread,
-            self.frames
+            "render {}x{}, {} frames: {:.1} frames/s wall on {} threads ({} CPU per frame); {:.1} frames/s on 1 thread ({} CPU per frame); speed-up x{:.2}",
+            self.width, self.height, self.frames, self.fps, self.threads, ms(self.cpu_ms), self.fps_one_thread, ms(self.cpu_ms_one_thread), self.fps / self.fps_one_thread
         )?;
+        if let Some(c) = self.cpu_ms {
+            writeln!(
+                f,
+                "render throughput: {:.1} frames per CPU-second; {:.1} frames/s on {} otherwise idle cores",
+                1e3 / c,
+                self.threads as f64 * 1e3 / c,
+                self.threads
+            )?;
+        }
         writeln!(f, "png encode (rgb + depth + mask): {:.1} ms per frame", self.png_ms)?;
         writeln!(
             f,
-            "audio: {:.1} s for robot 0 ({} sources, {} channels): real-time factor {:.1} on {} threads ({:.1} on 1 thread); source signals {:.2} s",
-            self.audio_seconds, self.sources, self.channels, self.audio_rtf, self.threads, self.audio_rtf_one_thread, self.signal_seconds
-        )
+            "audio: robot 0, {:.1} s, {} sources, {} channels: real-time factor {:.1} wall on {} threads ({:.1} on 1 thread){}; source signals {:.2} s",
+            self.audio_seconds,
+            self.sources,
+            self.channels,
+            self.audio_rtf,
+            self.threads,
+            self.audio_rtf_one_thread,
+            self.audio_rtf_cpu.map_or(String::new(), |r| format!(", {r:.1} per CPU-second")),
+            self.signal_seconds
+        )?;
+        if let Some(l) = self.load {
+            writeln!(f, "machine load average {l:.1} (wall-time figures shrink with load; CPU-time figures do not)")?;
+        }
+        Ok(())
     }
 }

@@ -13,6 +13,7 @@ pub mod dataset;
 pub mod generate;
 pub mod map;
 pub mod geometry;
+pub mod lighting;
 pub mod par;
 pub mod render;
 pub mod rng;
@@ -27,6 +28,14 @@ use std::path::PathBuf;
 pub use generate::{Options, Summary, generate};
 pub use scenario::LoadedScenario;
 pub use world::World;
+
+/// Floor as an integer without a libm call (the x86-64 baseline has no rounding instruction, and the renderer
+/// and the delay lines floor millions of coordinates per second).
+#[inline]
+pub fn floor_i64(x: f64) -> i64 {
+    let i = x as i64;
+    i - i64::from(x < i as f64)
+}
 
 /// Errors of the simulator.
 #[derive(Debug, thiserror::Error)]

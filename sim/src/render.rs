@@ -21,7 +21,7 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 use crate::geometry::{self, FACES, LocalHit, Primitive, Shape};
 use crate::rng::{self, FastNormal, Purpose};
 use crate::scenario::{DepthNoiseConfig, RenderConfig};
-use crate::texture;
+use crate::lighting;
 use crate::world::World;
 use crate::par;
 
@@ -58,8 +58,10 @@ struct FramePrim {
     o_l: Vector3<f64>,
     /// Rotation from the local frame into the camera frame.
     r_cl: Matrix3<f64>,
-    /// World z components of the local axes (for the sky term of the ambient light).
-    up_l: Vector3<f64>,
+    /// Rotation from the local frame into the world frame (normals for lighting moving bodies).
+    r_wl: Matrix3<f64>,
+    /// Index into the world's light maps, for static primitives.
+    lightmap: Option<usize>,
     materials: [u16; FACES],
     uv_offset: [[f64; 2]; FACES],
     dynamic: bool,
@@ -75,9 +77,8 @@ struct FrameData {
     /// Per tile: candidate primitives, nearest first.
     tiles: Vec<Vec<u16>>,
     tiles_x: usize,
-    lights: Vec<(Vector3<f64>, f64)>,
-    /// cos^4 of the off-axis angle of the image corner, for vignetting.
-    corner_cos4: f64,
+    tiles_y: usize,
+    t_world_cam: Isometry3<f64>,
 }
 
 struct Hit {
@@ -94,12 +95,15 @@ pub struct Renderer<'w> {
     depth_max: f64,
     cfg: RenderConfig,
     noise: DepthNoiseConfig,
+    cos_grazing_start: f64,
+    /// Per pixel: the unit ray direction in the camera frame and the vignetting gain.
+    rays: Vec<[f64; 4]>,
 }
 
 impl<'w> Renderer<'w> {
     /// A renderer with the device's intrinsics and the scenario's image and depth settings.
     pub fn new(world: &'w World) -> Self {
-        Self {
+        let mut r = Self {
             world,
             cam: world.device.camera,
             depth_scale: world.device.depth.scale,
@@ -107,7 +111,25 @@ impl<'w> Renderer<'w> {
             depth_max: world.device.depth.max,
             cfg: world.scenario.render.clone(),
             noise: world.scenario.depth_noise.clone(),
-        }
+            cos_grazing_start: world.scenario.depth_noise.grazing_start_deg.to_radians().cos(),
+            rays: Vec::new(),
+        };
+        r.build_rays();
+        r
+    }
+
+    /// Tabulates every pixel's ray direction and vignetting gain (they depend only on the intrinsics).
+    fn build_rays(&mut self) {
+        let (w, h) = (self.cam.width as usize, self.cam.height as usize);
+        let corner4 = self.ray(0.0, 0.0).z.powi(4);
+        let vig = self.cfg.vignetting;
+        self.rays = (0..w * h)
+            .map(|i| {
+                let d = self.ray((i % w) as f64, (i / w) as f64);
+                let c4 = d.z.powi(4);
+                [d.x, d.y, d.z, 1.0 - vig * (1.0 - c4) / (1.0 - corner4).max(1e-9)]
+            })
+            .collect();
     }
 
     /// The same camera at `1/factor` of the resolution (for quick statistics).
@@ -121,6 +143,7 @@ impl<'w> Renderer<'w> {
         c.fy *= s;
         c.cx = (c.cx + 0.5) * s - 0.5;
         c.cy = (c.cy + 0.5) * s - 0.5;
+        self.build_rays();
         self
     }
 
@@ -180,28 +203,46 @@ impl<'w> Renderer<'w> {
         // Pass 2: optics and sensors.
         let seed = self.world.seed;
         let blur = blur_weight(self.cfg.blur);
+        // Noise sigma per 8-bit level of signal (read noise plus shot noise).
+        let sigma: Vec<f32> = (0..=256)
+            .map(|v| (self.cfg.read_noise * self.cfg.read_noise + self.cfg.shot_noise * v as f64).sqrt() as f32)
+            .collect();
         let sensed = par::map(&jobs, self.cfg.threads, |_, &j| {
             let rows = j * ROWS_PER_JOB..((j + 1) * ROWS_PER_JOB).min(h);
             let mut rgb = Vec::with_capacity(3 * rows.len() * w);
             let mut depth = Vec::with_capacity(rows.len() * w);
-            let mut g = FastNormal::new();
-            for y in rows {
-                let mut rng_i = rng::stream(seed, Purpose::ImageRow, stream, y as u64);
-                let mut rng_d = rng::stream(seed, Purpose::DepthRow, stream, y as u64);
-                let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
+            // Separable blur: rows blurred horizontally once, from the row above the band to the row below.
+            let (r0, r1) = (rows.start.saturating_sub(1), (rows.end + 1).min(h));
+            let mut hb = vec![0f32; (r1 - r0) * 3 * w];
+            for yy in r0..r1 {
+                let src = &colour[3 * yy * w..3 * (yy + 1) * w];
+                let dst = &mut hb[3 * (yy - r0) * w..3 * (yy - r0 + 1) * w];
                 for x in 0..w {
                     let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
                     for k in 0..3 {
-                        let at = |yy: usize, xx: usize| colour[3 * (yy * w + xx) + k];
-                        let row = |yy: usize| blur * (at(yy, xm) + at(yy, xp)) + (1.0 - 2.0 * blur) * at(yy, x);
-                        let v = (blur * (row(ym) + row(yp)) + (1.0 - 2.0 * blur) * row(y)) * 255.0;
-                        let sigma = (self.cfg.read_noise * self.cfg.read_noise + self.cfg.shot_noise * v.max(0.0) as f64).sqrt() as f32;
-                        let noisy = v + sigma * g.sample(&mut rng_i);
-                        rgb.push(noisy.round().clamp(0.0, 255.0) as u8);
+                        dst[3 * x + k] = blur * (src[3 * xm + k] + src[3 * xp + k]) + (1.0 - 2.0 * blur) * src[3 * x + k];
                     }
+                }
+            }
+            for y in rows {
+                let mut rng_i = rng::stream(seed, Purpose::ImageRow, stream, y as u64);
+                let mut rng_d = rng::stream(seed, Purpose::DepthRow, stream, y as u64);
+                let (mut g_i, mut g_d) = (FastNormal::new(), FastNormal::new());
+                let (ym, yp) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                let row = |yy: usize| &hb[3 * (yy - r0) * w..3 * (yy - r0 + 1) * w];
+                let (above, here, below) = (row(ym), row(y), row(yp));
+                for x in 0..w {
+                    for k in 0..3 {
+                        let i = 3 * x + k;
+                        let v = (blur * (above[i] + below[i]) + (1.0 - 2.0 * blur) * here[i]) * 255.0;
+                        let s = sigma[(v.clamp(0.0, 255.0) as usize).min(256)];
+                        let noisy = v + s * g_i.sample(&mut rng_i);
+                        rgb.push((noisy + 0.5).clamp(0.0, 255.0) as u8);
+                    }
+                    let (xm, xp) = (x.saturating_sub(1), (x + 1).min(w - 1));
                     let i = y * w + x;
                     let neighbours = [zc[ym * w + x], zc[yp * w + x], zc[y * w + xm], zc[y * w + xp]];
-                    depth.push(self.sense_depth(zc[i], cosi[i], neighbours, &mut rng_d, &mut g));
+                    depth.push(self.sense_depth(zc[i], cosi[i], neighbours, &mut rng_d, &mut g_d));
                 }
             }
             (rgb, depth)
@@ -219,14 +260,20 @@ impl<'w> Renderer<'w> {
     fn sense_depth(&self, z: f32, cos_inc: f32, neighbours: [f32; 4], rng: &mut rand_chacha::ChaCha8Rng, g: &mut FastNormal) -> u16 {
         let n = &self.noise;
         // Draw the same number of random values for every pixel so a row's stream stays aligned.
-        let (u_grazing, u_edge, u_drop) = (rng::uniform(rng), rng::uniform(rng), rng::uniform(rng));
+        let (u_grazing, u_edge, u_drop) = (g.uniform16(rng), g.uniform16(rng), g.uniform16(rng));
         let noise = g.sample(rng) as f64;
         let z = z as f64;
         if z <= 0.0 || z < self.depth_min || z > self.depth_max {
             return 0;
         }
-        let incidence = (cos_inc as f64).clamp(0.0, 1.0).acos().to_degrees();
-        let p_graze = ((incidence - n.grazing_start_deg) / (n.grazing_end_deg - n.grazing_start_deg)).clamp(0.0, 1.0);
+        let cos_inc = cos_inc as f64;
+        // Only pixels beyond the start angle need the angle itself.
+        let p_graze = if cos_inc >= self.cos_grazing_start {
+            0.0
+        } else {
+            let incidence = cos_inc.clamp(0.0, 1.0).acos().to_degrees();
+            ((incidence - n.grazing_start_deg) / (n.grazing_end_deg - n.grazing_start_deg)).clamp(0.0, 1.0)
+        };
         if u_grazing < p_graze {
             return 0;
         }
@@ -237,13 +284,14 @@ impl<'w> Renderer<'w> {
             return 0;
         }
         let sigma = (n.sigma_base_mm + n.sigma_quad_mm * (z - n.sigma_ref_m).powi(2)) * 1e-3;
-        let raw = ((z + sigma * noise) * self.depth_scale).round();
+        let raw = (z + sigma * noise) * self.depth_scale + 0.5;
         raw.clamp(1.0, u16::MAX as f64) as u16
     }
 
     fn prepare(&self, t_world_cam: &Isometry3<f64>, exclude: Option<usize>, t: f64) -> FrameData {
         let dynamic = self.world.dynamic_prims(t, exclude);
         let all: Vec<&Primitive> = self.world.static_prims.iter().chain(dynamic.iter()).collect();
+        let n_static = self.world.static_prims.len();
         let t_cam_world = t_world_cam.inverse();
         let (w, h) = (self.cam.width as usize, self.cam.height as usize);
         let tiles_x = w.div_ceil(TILE);
@@ -279,7 +327,8 @@ impl<'w> Renderer<'w> {
                 r_lc,
                 o_l: t_local_cam.translation.vector,
                 r_cl: r_lc.transpose(),
-                up_l: Vector3::new(r_wl[(2, 0)], r_wl[(2, 1)], r_wl[(2, 2)]),
+                r_wl,
+                lightmap: (idx < n_static).then_some(idx),
                 materials: p.materials,
                 uv_offset: p.uv_offset,
                 dynamic: p.owner.is_dynamic(),
@@ -312,14 +361,7 @@ impl<'w> Renderer<'w> {
         for t in tiles.iter_mut() {
             t.sort_by(|a, b| prims[*a as usize].zmin.total_cmp(&prims[*b as usize].zmin));
         }
-        let lights = self
-            .world
-            .lights
-            .iter()
-            .map(|l| ((t_cam_world * l.position).coords, l.intensity))
-            .collect();
-        let corner = self.ray(0.0, 0.0).z;
-        FrameData { prims, room, tiles, tiles_x, lights, corner_cos4: corner.powi(4) }
+        FrameData { prims, room, tiles, tiles_x, tiles_y, t_world_cam: *t_world_cam }
     }
 
     #[inline]
@@ -330,7 +372,7 @@ impl<'w> Renderer<'w> {
     #[inline]
     fn trace(&self, fd: &FrameData, d: &Vector3<f64>, x: f64, y: f64) -> Option<Hit> {
         let tx = ((x.max(0.0) as usize) / TILE).min(fd.tiles_x - 1);
-        let ty = ((y.max(0.0) as usize) / TILE).min(fd.tiles.len() / fd.tiles_x - 1);
+        let ty = ((y.max(0.0) as usize) / TILE).min(fd.tiles_y - 1);
         let mut best: Option<Hit> = None;
         let mut best_z = f64::INFINITY;
         for &i in &fd.tiles[ty * fd.tiles_x + tx] {
@@ -358,7 +400,8 @@ impl<'w> Renderer<'w> {
     /// Colour (linear 0..1 before the sensor), depth z, incidence cosine and dynamic flag of pixel (x, y).
     fn pixel(&self, fd: &FrameData, x: usize, y: usize) -> ([f32; 3], f32, f32, bool) {
         let (xf, yf) = (x as f64, y as f64);
-        let d = self.ray(xf, yf);
+        let r = self.rays[y * self.cam.width as usize + x];
+        let d = Vector3::new(r[0], r[1], r[2]);
         let hit = self.trace(fd, &d, xf, yf);
         let (z, cos_inc, dynamic) = match &hit {
             Some(h) => {
@@ -368,7 +411,7 @@ impl<'w> Renderer<'w> {
             }
             None => (0.0, 0.0, false),
         };
-        let vig = self.vignetting(fd, &d);
+        let vig = r[3] as f32;
         let ss = self.cfg.supersample as usize;
         let colour = if ss <= 1 {
             hit.as_ref().map_or([0.0; 3], |h| self.shade(fd, &d, h))
@@ -393,37 +436,26 @@ impl<'w> Renderer<'w> {
     }
 
     #[inline]
-    fn vignetting(&self, fd: &FrameData, d: &Vector3<f64>) -> f32 {
-        let c4 = d.z * d.z * d.z * d.z;
-        (1.0 - self.cfg.vignetting * (1.0 - c4) / (1.0 - fd.corner_cos4).max(1e-9)) as f32
-    }
-
-    #[inline]
     fn shade(&self, fd: &FrameData, d: &Vector3<f64>, h: &Hit) -> [f32; 3] {
         let p = &fd.prims[h.prim];
         let n_l = h.local.normal;
         let n_c = p.r_cl * n_l;
         let pc = d * h.local.t;
         let cos_inc = n_c.dot(d).abs().max(0.02);
-        let minor = h.local.t * d.z.powf(1.5) / self.cam.fx;
+        let minor = h.local.t * d.z * d.z.sqrt() / self.cam.fx;
         let footprint = (minor / cos_inc).min(2.0 * minor);
         let face = h.local.face;
         let tex = &self.world.textures[p.materials[face] as usize];
         let (u, v) = (h.local.uv[0] + p.uv_offset[face][0], h.local.uv[1] + p.uv_offset[face][1]);
         let albedo = tex.sample(u, v, footprint);
-        // Non-repeating variation over metres hides the period of the baked tile.
-        let m = 0.88 + 0.24 * texture::value_noise(u * 0.6 + face as f64 * 3.1, v * 0.6, p.seed, 0);
-        let up = p.up_l.dot(&n_l);
-        let mut e = self.cfg.ambient * (0.85 + 0.15 * up);
-        for (lp, intensity) in &fd.lights {
-            let l = lp - pc;
-            let d2 = l.norm_squared().max(0.04);
-            let c = n_c.dot(&l) / d2.sqrt();
-            if c > 0.0 {
-                e += intensity * c / d2;
+        let g = match p.lightmap.and_then(|i| self.world.lightmaps[i][face].as_ref()) {
+            Some(lm) => lm.sample(h.local.uv[0], h.local.uv[1]),
+            None => {
+                let pw = fd.t_world_cam * nalgebra::Point3::from(pc);
+                let nw = p.r_wl * n_l;
+                (self.world.lighting.irradiance(&pw, &nw) * lighting::variation(u, v, face, p.seed)) as f32
             }
-        }
-        let g = (m * e * self.cfg.exposure) as f32;
+        };
         [albedo[0] * g, albedo[1] * g, albedo[2] * g]
     }
 }

@@ -61,11 +61,11 @@ pub fn normal(rng: &mut impl Rng) -> f64 {
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
-const TABLE_BITS: u32 = 16;
+const TABLE_BITS: u32 = 12;
 
-/// Standard normal quantiles at the centres of 2^16 equal-probability cells. Image and depth noise need
-/// millions of samples per frame; two table lookups per 32 random bits are an order of magnitude cheaper
-/// than Box-Muller, and the distribution is exact up to the cell width (tails end at about 4.3 sigma).
+/// Standard normal quantiles at the centres of 2^12 equal-probability cells. Image and depth noise need
+/// millions of samples per frame; a lookup in a table that stays in the L1 cache is an order of magnitude
+/// cheaper than Box-Muller, and the distribution is exact up to the cell width (tails end at about 3.5 sigma).
 fn normal_table() -> &'static [f32] {
     static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
     TABLE.get_or_init(|| {
@@ -74,10 +74,13 @@ fn normal_table() -> &'static [f32] {
     })
 }
 
-/// Draws standard normal samples cheaply from a quantile table.
+/// Draws standard normal samples cheaply from a quantile table, and 16-bit uniforms, both from 16-bit slices
+/// of the generator's 64-bit outputs (image noise needs several numbers per pixel; this keeps it to two bytes
+/// each).
 pub struct FastNormal {
     table: &'static [f32],
-    spare: Option<f32>,
+    bits: u64,
+    left: u32,
 }
 
 impl Default for FastNormal {
@@ -88,17 +91,31 @@ impl Default for FastNormal {
 
 impl FastNormal {
     pub fn new() -> Self {
-        Self { table: normal_table(), spare: None }
+        Self { table: normal_table(), bits: 0, left: 0 }
     }
 
     #[inline]
-    pub fn sample(&mut self, rng: &mut impl Rng) -> f32 {
-        if let Some(s) = self.spare.take() {
-            return s;
+    fn next16(&mut self, rng: &mut impl Rng) -> u16 {
+        if self.left == 0 {
+            self.bits = rng.next_u64();
+            self.left = 4;
         }
-        let r = rng.next_u32();
-        self.spare = Some(self.table[(r >> 16) as usize]);
-        self.table[(r & 0xFFFF) as usize]
+        let v = self.bits as u16;
+        self.bits >>= 16;
+        self.left -= 1;
+        v
+    }
+
+    /// A standard normal sample (quantised to 2^12 equal-probability cells).
+    #[inline]
+    pub fn sample(&mut self, rng: &mut impl Rng) -> f32 {
+        self.table[(self.next16(rng) >> (16 - TABLE_BITS)) as usize]
+    }
+
+    /// A uniform sample in [0, 1) with 16-bit resolution.
+    #[inline]
+    pub fn uniform16(&mut self, rng: &mut impl Rng) -> f64 {
+        (self.next16(rng) as f64 + 0.5) * (1.0 / 65536.0)
     }
 }
 
@@ -184,7 +201,8 @@ mod tests {
         let (m, v, k) = (s1 / n as f64, s2 / n as f64, s4 / n as f64);
         assert!(m.abs() < 0.01, "mean {m}");
         assert!((v - 1.0).abs() < 0.01, "variance {v}");
-        assert!((k - 3.0).abs() < 0.1, "fourth moment {k}");
+        // The table's tails end at 3.5 sigma, which lowers the fourth moment slightly below 3.
+        assert!((k - 3.0).abs() < 0.15, "fourth moment {k}");
     }
 
     #[test]

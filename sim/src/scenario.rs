@@ -303,12 +303,12 @@ pub struct PosterConfig {
     pub material: Option<String>,
 }
 
-/// A lamp (point light without shadows).
+/// A ceiling lamp: a point light shining downwards with a cosine lobe, without shadows.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LightConfig {
     pub position: [f64; 3],
-    /// Irradiance on a surface facing the lamp 1 m away, as a fraction of white.
+    /// Irradiance on a surface 1 m straight below the lamp, as a fraction of white.
     pub intensity: f64,
 }
 

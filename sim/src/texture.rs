@@ -12,12 +12,15 @@ use rand::Rng;
 
 use crate::rng::{self, Purpose};
 use crate::scenario::{MaterialConfig, Pattern};
-use crate::SimError;
+use crate::{SimError, floor_i64};
 
-/// One level of a mip chain, RGB stored as 8-bit with a padding byte for aligned fetches.
+/// One level of a mip chain, RGB stored as 8-bit with a padding byte for aligned fetches, in 4 x 4 blocks
+/// of 64 bytes (one cache line) so that a bilinear lookup mostly touches a single line.
 #[derive(Debug, Clone)]
 struct Level {
     size: usize,
+    /// Texels per metre along u and v.
+    inv_texel: [f64; 2],
     data: Vec<[u8; 4]>,
 }
 
@@ -31,16 +34,35 @@ pub struct Texture {
     wrap: bool,
 }
 
+impl Level {
+    fn new(size: usize, inv_texel: [f64; 2], texels: &[[f32; 3]]) -> Self {
+        let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
+        let mut data = vec![[0u8; 4]; size * size];
+        for y in 0..size {
+            for x in 0..size {
+                let c = texels[y * size + x];
+                data[Self::index(size, x, y)] = [q(c[0]), q(c[1]), q(c[2]), 0];
+            }
+        }
+        Self { size, inv_texel, data }
+    }
+
+    #[inline]
+    fn index(size: usize, x: usize, y: usize) -> usize {
+        if size < 4 {
+            return y * size + x;
+        }
+        (((y >> 2) * (size >> 2) + (x >> 2)) << 4) + ((y & 3) << 2) + (x & 3)
+    }
+}
+
 impl Texture {
     /// Builds a texture from level-0 texels (`size` x `size`, `size` a power of two) covering `extent`
     /// metres along u and v.
     pub fn from_texels(size: usize, texels: Vec<[f32; 3]>, extent: [f64; 2], wrap: bool) -> Self {
         assert!(size.is_power_of_two() && texels.len() == size * size);
-        let to8 = |c: &[f32; 3]| {
-            let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
-            [q(c[0]), q(c[1]), q(c[2]), 0]
-        };
-        let mut levels = vec![Level { size, data: texels.iter().map(to8).collect() }];
+        let inv = |n: usize| [n as f64 / extent[0], n as f64 / extent[1]];
+        let mut levels = vec![Level::new(size, inv(size), &texels)];
         // Box-filtered chain computed from float data so rounding does not accumulate down the levels.
         let mut cur = texels;
         let mut n = size;
@@ -59,7 +81,7 @@ impl Texture {
                     next[y * m + x] = acc;
                 }
             }
-            levels.push(Level { size: m, data: next.iter().map(to8).collect() });
+            levels.push(Level::new(m, inv(m), &next));
             cur = next;
             n = m;
         }
@@ -70,13 +92,18 @@ impl Texture {
     #[inline]
     pub fn sample(&self, u: f64, v: f64, footprint: f64) -> [f32; 3] {
         let texel = self.texel[0].min(self.texel[1]);
-        let lod = (footprint / texel).max(1e-9).log2().clamp(0.0, (self.levels.len() - 1) as f64);
-        let l0 = lod.floor() as usize;
-        let f = (lod - l0 as f64) as f32;
-        let a = self.bilinear(l0, u, v);
-        if f < 1e-3 || l0 + 1 >= self.levels.len() {
-            return a;
+        let lod = rough_log2((footprint / texel).max(1e-9)).clamp(0.0, (self.levels.len() - 1) as f64);
+        // Blend two levels only in the middle half between them ("brilinear" filtering): nearly the look of
+        // trilinear filtering at about three quarters of its cost.
+        let l0 = lod as usize;
+        let f = (((lod - l0 as f64) - 0.25) * 2.0).clamp(0.0, 1.0) as f32;
+        if f <= 0.0 || l0 + 1 >= self.levels.len() {
+            return self.bilinear(l0, u, v);
         }
+        if f >= 1.0 {
+            return self.bilinear(l0 + 1, u, v);
+        }
+        let a = self.bilinear(l0, u, v);
         let b = self.bilinear(l0 + 1, u, v);
         [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, a[2] + (b[2] - a[2]) * f]
     }
@@ -85,29 +112,26 @@ impl Texture {
     fn bilinear(&self, level: usize, u: f64, v: f64) -> [f32; 3] {
         let lv = &self.levels[level];
         let n = lv.size;
-        let scale = (1usize << level) as f64;
-        let x = u / (self.texel[0] * scale) - 0.5;
-        let y = v / (self.texel[1] * scale) - 0.5;
-        let (xf, yf) = (x.floor(), y.floor());
-        let (fx, fy) = ((x - xf) as f32, (y - yf) as f32);
-        let (xi, yi) = (xf as i64, yf as i64);
-        let idx = |i: i64| -> usize {
-            if self.wrap {
-                (i & (n as i64 - 1)) as usize
-            } else {
-                i.clamp(0, n as i64 - 1) as usize
-            }
+        let x = u * lv.inv_texel[0] - 0.5;
+        let y = v * lv.inv_texel[1] - 0.5;
+        let (xi, yi) = (floor_i64(x), floor_i64(y));
+        let (fx, fy) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
+        let (x0, x1, y0, y1) = if self.wrap {
+            let m = n as i64 - 1;
+            ((xi & m) as usize, ((xi + 1) & m) as usize, (yi & m) as usize, ((yi + 1) & m) as usize)
+        } else {
+            let c = |i: i64| i.clamp(0, n as i64 - 1) as usize;
+            (c(xi), c(xi + 1), c(yi), c(yi + 1))
         };
-        let (x0, x1, y0, y1) = (idx(xi), idx(xi + 1), idx(yi), idx(yi + 1));
-        let t00 = lv.data[y0 * n + x0];
-        let t10 = lv.data[y0 * n + x1];
-        let t01 = lv.data[y1 * n + x0];
-        let t11 = lv.data[y1 * n + x1];
+        let at = |x: usize, y: usize| lv.data[Level::index(n, x, y)];
+        let (t00, t10, t01, t11) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
+        let w00 = (1.0 - fx) * (1.0 - fy) * (1.0 / 255.0);
+        let w10 = fx * (1.0 - fy) * (1.0 / 255.0);
+        let w01 = (1.0 - fx) * fy * (1.0 / 255.0);
+        let w11 = fx * fy * (1.0 / 255.0);
         let mut out = [0f32; 3];
         for k in 0..3 {
-            let top = t00[k] as f32 + (t10[k] as f32 - t00[k] as f32) * fx;
-            let bot = t01[k] as f32 + (t11[k] as f32 - t01[k] as f32) * fx;
-            out[k] = (top + (bot - top) * fy) * (1.0 / 255.0);
+            out[k] = t00[k] as f32 * w00 + t10[k] as f32 * w10 + t01[k] as f32 * w01 + t11[k] as f32 * w11;
         }
         out
     }
@@ -117,6 +141,16 @@ impl Texture {
         let c = self.levels[self.levels.len() - 1].data[0];
         [c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0]
     }
+}
+
+/// log2 accurate to about 0.09, enough to choose and blend mip levels: the exponent plus the mantissa's
+/// linear interpolation between powers of two.
+#[inline]
+fn rough_log2(x: f64) -> f64 {
+    let bits = x.to_bits();
+    let e = ((bits >> 52) & 0x7ff) as i64 - 1023;
+    let m = f64::from_bits((bits & 0x000f_ffff_ffff_ffff) | 0x3ff0_0000_0000_0000);
+    e as f64 + (m - 1.0)
 }
 
 /// Hash of integer lattice coordinates to [0, 1).
@@ -131,37 +165,85 @@ fn fade(t: f64) -> f64 {
     t * t * t * (t * (t * 6.0 - 15.0) + 10.0)
 }
 
-/// Value noise in [0, 1) with lattice cells of unit size; `period` (cells) makes it tile, 0 for none.
+/// Smooth noise in about [0, 1] over the plane from a 64 x 64 lattice table (period 64 cells, small enough to
+/// stay in the L1 cache), for the renderer's large-scale shading variation; `seed` shifts the lattice so
+/// surfaces differ.
 #[inline]
-pub fn value_noise(x: f64, y: f64, seed: u64, period: i64) -> f64 {
-    let (xf, yf) = (x.floor(), y.floor());
-    let (ix, iy) = (xf as i64, yf as i64);
-    let (fx, fy) = (fade(x - xf), fade(y - yf));
-    let w = |i: i64| if period > 0 { i.rem_euclid(period) } else { i };
-    let a = lattice(w(ix), w(iy), seed);
-    let b = lattice(w(ix + 1), w(iy), seed);
-    let c = lattice(w(ix), w(iy + 1), seed);
-    let d = lattice(w(ix + 1), w(iy + 1), seed);
-    let top = a + (b - a) * fx;
-    let bot = c + (d - c) * fx;
+pub fn table_noise(x: f64, y: f64, seed: u64) -> f32 {
+    const N: usize = 64;
+    static TABLE: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    let t = TABLE.get_or_init(|| (0..N * N).map(|i| lattice((i % N) as i64, (i / N) as i64, 0x7AB1E) as f32).collect());
+    let (ox, oy) = ((seed & 0x3f) as f64, ((seed >> 6) & 0x3f) as f64);
+    let (x, y) = (x + ox, y + oy);
+    let (ix, iy) = (floor_i64(x), floor_i64(y));
+    let (fx, fy) = (fade(x - ix as f64) as f32, fade(y - iy as f64) as f32);
+    let (x0, y0) = ((ix & (N as i64 - 1)) as usize, (iy & (N as i64 - 1)) as usize);
+    let (x1, y1) = ((x0 + 1) & (N - 1), (y0 + 1) & (N - 1));
+    let top = t[y0 * N + x0] + (t[y0 * N + x1] - t[y0 * N + x0]) * fx;
+    let bot = t[y1 * N + x0] + (t[y1 * N + x1] - t[y1 * N + x0]) * fx;
     top + (bot - top) * fy
 }
 
-/// Tileable fBm over `tile` metres from feature size `coarse` down to `fine` metres, in about [0, 1].
-fn fbm(x: f64, y: f64, tile: f64, coarse: f64, fine: f64, seed: u64) -> f64 {
-    let mut scale = coarse;
-    let (mut acc, mut norm, mut amp) = (0.0, 0.0, 1.0);
-    let mut octave = 0u64;
-    while scale >= fine * 0.999 && octave < 12 {
-        let period = (tile / scale).round().max(1.0);
-        let cell = tile / period;
-        acc += amp * value_noise(x / cell, y / cell, seed.wrapping_add(octave * 7919), period as i64);
-        norm += amp;
-        amp *= 0.6;
-        scale *= 0.5;
-        octave += 1;
+/// Tileable fBm over `tile` metres from feature size `coarse` down to `fine` metres, in about [0, 1]: value
+/// noise octaves whose lattice values are tabulated once, so evaluating it costs a few lookups per octave.
+struct Fbm {
+    octaves: Vec<Octave>,
+    norm: f64,
+}
+
+struct Octave {
+    px: usize,
+    py: usize,
+    /// Lattice cells per metre along x and y.
+    fx: f64,
+    fy: f64,
+    amp: f64,
+    table: Vec<f32>,
+}
+
+impl Fbm {
+    fn new(tile: f64, coarse: f64, fine: f64, seed: u64) -> Self {
+        Self::stretched(tile, coarse, fine, seed, 1.0)
     }
-    if norm > 0.0 { acc / norm } else { 0.5 }
+
+    /// Features `stretch` times longer along x than along y (wood grain); still tileable.
+    fn stretched(tile: f64, coarse: f64, fine: f64, seed: u64, stretch: f64) -> Self {
+        let mut octaves = Vec::new();
+        let (mut scale, mut amp, mut norm) = (coarse, 1.0, 0.0);
+        let mut k = 0u64;
+        while scale >= fine * 0.999 && k < 12 {
+            let py = (tile / scale).round().max(1.0) as usize;
+            let px = ((py as f64 / stretch).round() as usize).max(1);
+            let oseed = seed.wrapping_add(k * 7919);
+            let table = (0..px * py).map(|i| lattice((i % px) as i64, (i / px) as i64, oseed) as f32).collect();
+            octaves.push(Octave { px, py, fx: px as f64 / tile, fy: py as f64 / tile, amp, table });
+            norm += amp;
+            amp *= 0.6;
+            scale *= 0.5;
+            k += 1;
+        }
+        Self { octaves, norm }
+    }
+
+    #[inline]
+    fn eval(&self, x: f64, y: f64) -> f64 {
+        if self.octaves.is_empty() {
+            return 0.5;
+        }
+        let mut acc = 0.0;
+        for o in &self.octaves {
+            let (gx, gy) = (x * o.fx, y * o.fy);
+            let (ix, iy) = (floor_i64(gx), floor_i64(gy));
+            let (tx, ty) = (fade(gx - ix as f64), fade(gy - iy as f64));
+            let (x0, y0) = (ix.rem_euclid(o.px as i64) as usize, iy.rem_euclid(o.py as i64) as usize);
+            let (x1, y1) = ((x0 + 1) % o.px, (y0 + 1) % o.py);
+            let at = |xx: usize, yy: usize| o.table[yy * o.px + xx] as f64;
+            let top = at(x0, y0) + (at(x1, y0) - at(x0, y0)) * tx;
+            let bot = at(x0, y1) + (at(x1, y1) - at(x0, y1)) * tx;
+            acc += o.amp * (top + (bot - top) * ty);
+        }
+        acc / self.norm
+    }
 }
 
 fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
@@ -212,13 +294,13 @@ pub fn bake(
             let mut out = vec![[0f32; 3]; size * size];
             let mut rng_layout = rng::stream(seed, Purpose::Texture, variant, 0);
             let layout_seed = rng_layout.next_u64();
+            let noise = PatternNoise::new(m, tile, texel, layout_seed, mseed);
             for y in 0..size {
                 for x in 0..size {
                     let (u, v) = ((x as f64 + 0.5) * texel, (y as f64 + 0.5) * texel);
-                    let c = pattern_color(m, u, v, tile, texel, layout_seed);
+                    let c = pattern_color(m, u, v, tile, layout_seed, &noise);
                     // Fine multiplicative grain at scales the main pattern does not cover.
-                    let g = fbm(u, v, tile, (m.scale * 0.25).max(4.0 * texel), 2.0 * texel, mseed ^ 0x5151);
-                    let d = 1.0 + m.detail * 1.6 * (g - 0.5);
+                    let d = 1.0 + m.detail * 1.6 * (noise.grain.eval(u, v) - 0.5);
                     out[y * size + x] = [(c[0] * d) as f32, (c[1] * d) as f32, (c[2] * d) as f32];
                 }
             }
@@ -253,17 +335,38 @@ fn palette(m: &MaterialConfig, i: usize) -> [f64; 3] {
     m.colors[i % m.colors.len()]
 }
 
-fn pattern_color(m: &MaterialConfig, u: f64, v: f64, tile: f64, texel: f64, seed: u64) -> [f64; 3] {
+/// The noise fields a pattern needs, tabulated once per bake.
+struct PatternNoise {
+    main: Fbm,
+    blotch: Fbm,
+    grain: Fbm,
+    wood: Fbm,
+}
+
+impl PatternNoise {
+    fn new(m: &MaterialConfig, tile: f64, texel: f64, seed: u64, mseed: u64) -> Self {
+        let s = m.scale;
+        let empty = || Fbm { octaves: Vec::new(), norm: 1.0 };
+        Self {
+            main: if m.pattern == Pattern::Noise { Fbm::new(tile, s, 2.0 * texel, seed) } else { empty() },
+            blotch: if m.pattern == Pattern::Noise && m.colors.len() > 2 { Fbm::new(tile, s * 0.5, s * 0.125, seed ^ 0x77) } else { empty() },
+            grain: Fbm::new(tile, (s * 0.25).max(4.0 * texel), 2.0 * texel, mseed ^ 0x5151),
+            wood: if m.pattern == Pattern::Planks { Fbm::stretched(tile, (tile / (tile / s).round().max(1.0)) * 0.5, 2.0 * texel, seed ^ 11, 8.0) } else { empty() },
+        }
+    }
+}
+
+fn pattern_color(m: &MaterialConfig, u: f64, v: f64, tile: f64, seed: u64, noise: &PatternNoise) -> [f64; 3] {
     let s = m.scale;
     match m.pattern {
         Pattern::Solid => palette(m, 0),
         Pattern::Noise => {
-            let n = fbm(u, v, tile, s, 2.0 * texel, seed);
+            let n = noise.main.eval(u, v);
             let t = ((n - 0.5) * 2.2 + 0.5).clamp(0.0, 1.0);
             let mut c = lerp3(palette(m, 0), palette(m, 1), t);
             if m.colors.len() > 2 {
                 // Sparse blotches of the third colour give blob corners at the coarse scale.
-                let b = fbm(u + 17.0, v + 5.0, tile, s * 0.5, s * 0.125, seed ^ 0x77);
+                let b = noise.blotch.eval(u, v);
                 if b > 0.62 {
                     c = lerp3(c, palette(m, 2), ((b - 0.62) * 8.0).min(1.0));
                 }
@@ -273,7 +376,7 @@ fn pattern_color(m: &MaterialConfig, u: f64, v: f64, tile: f64, texel: f64, seed
         Pattern::Checker => {
             let period = (tile / s).round().max(2.0) as i64 & !1;
             let cell = tile / period as f64;
-            let (ix, iy) = ((u / cell).floor() as i64, (v / cell).floor() as i64);
+            let (ix, iy) = (floor_i64(u / cell), floor_i64(v / cell));
             let base = palette(m, ((ix + iy).rem_euclid(2)) as usize);
             scale3(base, 0.85 + 0.3 * lattice(ix.rem_euclid(period), iy.rem_euclid(period), seed))
         }
@@ -281,7 +384,7 @@ fn pattern_color(m: &MaterialConfig, u: f64, v: f64, tile: f64, texel: f64, seed
             let period = (tile / s).round().max(1.0) as i64;
             let cell = tile / period as f64;
             let (fx, fy) = (u / cell, v / cell);
-            let (ix, iy) = (fx.floor() as i64, fy.floor() as i64);
+            let (ix, iy) = (floor_i64(fx), floor_i64(fy));
             let (gx, gy) = (fx - ix as f64, fy - iy as f64);
             let grout = 0.035;
             if gx < grout || gy < grout || m.colors.len() < 2 {
@@ -295,10 +398,10 @@ fn pattern_color(m: &MaterialConfig, u: f64, v: f64, tile: f64, texel: f64, seed
             let len = tile / (tile / s).round().max(1.0);
             let rows = (tile / (s / 3.0)).round().max(2.0) as i64 & !1;
             let h = tile / rows as f64;
-            let row = (v / h).floor() as i64;
+            let row = floor_i64(v / h);
             let shift = if row.rem_euclid(2) == 1 { 0.5 * len } else { 0.0 };
             let uu = (u + shift).rem_euclid(tile);
-            let col = (uu / len).floor() as i64;
+            let col = floor_i64(uu / len);
             let (gx, gy) = (uu / len - col as f64, v / h - row as f64);
             let mortar = 0.04;
             if gx < mortar * h / len * 2.0 || gy < mortar * 2.0 || m.colors.len() < 2 {
@@ -311,19 +414,19 @@ fn pattern_color(m: &MaterialConfig, u: f64, v: f64, tile: f64, texel: f64, seed
         Pattern::Planks => {
             let n = (tile / s).round().max(1.0) as i64;
             let w = tile / n as f64;
-            let plank = (v / w).floor() as i64;
+            let plank = floor_i64(v / w);
             // Each plank row has seams at its own random offsets, planks 1/4 to 1/2 of the tile long.
             let off = lattice(plank.rem_euclid(n), 0, seed) * tile;
             let seg_len = tile / (2.0 + (lattice(plank.rem_euclid(n), 1, seed) * 3.0).floor());
             let uu = (u + off).rem_euclid(tile);
-            let seg = (uu / seg_len).floor() as i64;
+            let seg = floor_i64(uu / seg_len);
             let gv = v / w - plank as f64;
             if gv < 0.02 || (uu / seg_len - seg as f64) < 0.004 {
                 return scale3(palette(m, 0), 0.45);
             }
             let k = (lattice(seg, plank.rem_euclid(n), seed ^ 5) * m.colors.len() as f64) as usize;
             // Grain: noise stretched along the plank, banded.
-            let g = fbm(u * 0.15 + plank as f64 * 1.7, v, tile, w * 0.5, 2.0 * texel, seed ^ 11);
+            let g = noise.wood.eval(u + plank as f64 * 1.7, v);
             let band = 0.5 + 0.5 * (g * 40.0).sin();
             scale3(palette(m, k), 0.8 + 0.25 * band)
         }
@@ -396,33 +499,57 @@ fn poster(m: &MaterialConfig, size: usize, extent: [f64; 2], seed: u64) -> Vec<[
             }
         }
     };
+    let bbox = |s: &Shape| -> [f64; 4] {
+        match *s {
+            Shape::Rect { x0, y0, x1, y1 } | Shape::Stripes { x0, y0, x1, y1, .. } => [x0, y0, x1, y1],
+            Shape::Disc { cx, cy, r } => [cx - r, cy - r, cx + r, cy + r],
+            Shape::Tri { p } => [
+                p.iter().map(|q| q[0]).fold(f64::MAX, f64::min),
+                p.iter().map(|q| q[1]).fold(f64::MAX, f64::min),
+                p.iter().map(|q| q[0]).fold(f64::MIN, f64::max),
+                p.iter().map(|q| q[1]).fold(f64::MIN, f64::max),
+            ],
+        }
+    };
+    let (tw, th) = (w / size as f64, h / size as f64);
+    let ss = 4;
+    // Fraction of texel (ix, iy) inside a region, from 4x4 sub-samples.
+    let coverage = |ix: usize, iy: usize, inside: &dyn Fn(f64, f64) -> bool| -> f64 {
+        let mut k = 0;
+        for sy in 0..ss {
+            for sx in 0..ss {
+                let x = (ix as f64 + (sx as f64 + 0.5) / ss as f64) * tw;
+                let y = (iy as f64 + (sy as f64 + 0.5) / ss as f64) * th;
+                k += usize::from(inside(x, y));
+            }
+        }
+        k as f64 / (ss * ss) as f64
+    };
     let bg = palette(m, 0);
     let border = big * 0.02;
-    let mut out = vec![[0f32; 3]; size * size];
-    let ss = 4;
+    let in_border = |x: f64, y: f64| x < border || y < border || x > w - border || y > h - border;
+    let mut acc: Vec<[f64; 3]> = Vec::with_capacity(size * size);
     for iy in 0..size {
         for ix in 0..size {
-            let mut acc = [0.0f64; 3];
-            for sy in 0..ss {
-                for sx in 0..ss {
-                    let x = (ix as f64 + (sx as f64 + 0.5) / ss as f64) * w / size as f64;
-                    let y = (iy as f64 + (sy as f64 + 0.5) / ss as f64) * h / size as f64;
-                    let mut c = if x < border || y < border || x > w - border || y > h - border { dark } else { bg };
-                    for (s, col) in &shapes {
-                        if inside(s, x, y) {
-                            c = *col;
-                        }
-                    }
-                    for k in 0..3 {
-                        acc[k] += c[k];
-                    }
-                }
-            }
-            let n = (ss * ss) as f64;
-            out[iy * size + ix] = [(acc[0] / n) as f32, (acc[1] / n) as f32, (acc[2] / n) as f32];
+            let c = coverage(ix, iy, &in_border);
+            acc.push(lerp3(bg, dark, c));
         }
     }
-    out
+    // Painter's algorithm with coverage blending, each shape visiting only the texels of its bounding box.
+    for (sh, col) in &shapes {
+        let b = bbox(sh);
+        let (x0, y0) = ((b[0] / tw).max(0.0) as usize, (b[1] / th).max(0.0) as usize);
+        let (x1, y1) = (((b[2] / tw).max(0.0) as usize + 1).min(size), ((b[3] / th).max(0.0) as usize + 1).min(size));
+        for iy in y0..y1 {
+            for ix in x0..x1 {
+                let c = coverage(ix, iy, &|x, y| inside(sh, x, y));
+                if c > 0.0 {
+                    acc[iy * size + ix] = lerp3(acc[iy * size + ix], *col, c);
+                }
+            }
+        }
+    }
+    acc.into_iter().map(|c| [c[0] as f32, c[1] as f32, c[2] as f32]).collect()
 }
 
 #[cfg(test)]

@@ -373,7 +373,8 @@ mod tests {
 
     #[test]
     fn stop_with_yaw_turns_and_returns() {
-        let w = [wp(0.0, 0.0), Waypoint { pos: [2.0, 0.0], wait: 3.0, yaw: Some(PI / 2.0) }, wp(4.0, 0.0)];
+        // Turning there and back takes about 3.5 s at 1.5 rad/s; a 5 s wait leaves time to stand facing +y.
+        let w = [wp(0.0, 0.0), Waypoint { pos: [2.0, 0.0], wait: 5.0, yaw: Some(PI / 2.0) }, wp(4.0, 0.0)];
         let tr = Trajectory::plan(&w, &limits(), 0.0).unwrap();
         let mut seen_turn = false;
         let mut t = 0.0;

@@ -6,6 +6,7 @@ use af_common::config::DeviceConfig;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 
 use crate::geometry::{FACES, Owner, Primitive, Shape};
+use crate::lighting::{self, LightMap, Lighting};
 use crate::rng::{self, Purpose};
 use crate::scenario::{
     LoadedScenario, MaterialConfig, Pattern, RobotTypeConfig, Scenario, ShapeKind, SourceConfig, WallSide,
@@ -78,6 +79,9 @@ pub struct World {
     pub people: Vec<Person>,
     pub lights: Vec<Light>,
     pub sources: Vec<Source>,
+    pub lighting: Lighting,
+    /// Light maps of `static_prims`, face by face.
+    pub lightmaps: Vec<[Option<LightMap>; FACES]>,
 }
 
 fn yaw_iso(x: f64, y: f64, z: f64, yaw: f64) -> Isometry3<f64> {
@@ -141,10 +145,13 @@ impl World {
                 None => poster_tex.push(mat_index(p.material.as_deref().unwrap_or_default())),
             }
         }
+        // Texels of about 4 mm on patterns and 2 mm on posters, up to the configured size: finer than a pixel's
+        // footprint beyond half a metre, and no baking of texels that are never seen.
+        let side = |metres: f64, texel: f64| ((metres / texel).ceil() as usize).next_power_of_two().clamp(64, size);
         let baked = par::map(&jobs, sc.render.threads, |i, job| match job {
-            Job::Material(m) => texture::bake(m, size, seed, i as u64, None, &loaded.base_dir),
+            Job::Material(m) => texture::bake(m, side(m.tile, 0.004), seed, i as u64, None, &loaded.base_dir),
             Job::Poster(m, extent, k) => {
-                let n = (size / 2).clamp(64, 1024);
+                let n = side(extent[0].max(extent[1]), 0.002).min((size / 2).max(64));
                 texture::bake(m, n, seed, 1000 + k, Some(*extent), &loaded.base_dir)
             }
         });
@@ -283,11 +290,13 @@ impl World {
                 skin: mat_index(p.skin_material.as_deref().unwrap_or(&p.material)),
             });
         }
-        let lights = sc
+        let lights: Vec<Light> = sc
             .lights
             .iter()
             .map(|l| Light { position: Point3::from(l.position), intensity: l.intensity })
             .collect();
+        let lighting = Lighting { ambient: sc.render.ambient, exposure: sc.render.exposure, lights: lights.clone() };
+        let lightmaps = par::map(&static_prims, sc.render.threads, |_, p| lighting::bake(p, &lighting));
         Ok(Self {
             scenario: sc.clone(),
             device: loaded.device.clone(),
@@ -298,6 +307,8 @@ impl World {
             people,
             lights,
             sources,
+            lighting,
+            lightmaps,
         })
     }
 

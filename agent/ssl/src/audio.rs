@@ -66,6 +66,37 @@ impl Audio {
         Ok(Self { sample_rate_hz: spec.sample_rate, channels })
     }
 
+    /// Write as PCM WAV: `bits` = 16, 24 or 32 with `float` = false (values clipped to [-1, 1)), or 32-bit float.
+    pub fn write_wav(&self, path: &Path, bits: u16, float: bool) -> Result<()> {
+        let unsupported = |detail: String| SslError::UnsupportedWav { path: path.into(), detail };
+        if !matches!((bits, float), (16 | 24 | 32, false) | (32, true)) {
+            return Err(unsupported(format!("cannot write {bits}-bit {}", if float { "float" } else { "integer" })));
+        }
+        let ch = u16::try_from(self.channels.len()).map_err(|_| unsupported("too many channels".into()))?;
+        if ch == 0 || self.channels.iter().any(|c| c.len() != self.frames()) {
+            return Err(unsupported("channels missing or of unequal length".into()));
+        }
+        let spec = hound::WavSpec {
+            channels: ch,
+            sample_rate: self.sample_rate_hz,
+            bits_per_sample: bits,
+            sample_format: if float { hound::SampleFormat::Float } else { hound::SampleFormat::Int },
+        };
+        let wav_err = |source| SslError::Wav { path: path.into(), source };
+        let mut w = hound::WavWriter::create(path, spec).map_err(wav_err)?;
+        let full = (1i64 << (bits - 1)) as f64;
+        for t in 0..self.frames() {
+            for c in &self.channels {
+                if float {
+                    w.write_sample(c[t] as f32).map_err(wav_err)?;
+                } else {
+                    w.write_sample((c[t] * full).round().clamp(-full, full - 1.0) as i32).map_err(wav_err)?;
+                }
+            }
+        }
+        w.finalize().map_err(wav_err)
+    }
+
     /// Convert to `rate_hz` with a band-limited (FFT-based synchronous) resampler; a no-op at the same rate.
     /// The resampler's delay is trimmed, so sample t of the output is time t / rate_hz of the input.
     pub fn resampled(self, rate_hz: u32) -> Result<Self> {

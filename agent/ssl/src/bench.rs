@@ -24,6 +24,20 @@ pub struct BenchReport {
     /// Fraction of frames that updated the weights, and mean fraction of speech bins over all frames.
     pub updated_fraction: f64,
     pub speech_bin_fraction: f64,
+    /// CPU time of the processing thread, where the platform reports it.
+    pub cpu_s: Option<f64>,
+    /// The SIMD path used.
+    pub isa: &'static str,
+}
+
+/// CPU time consumed by the calling thread (Linux: /proc/thread-self/stat, in clock ticks of 10 ms).
+pub fn thread_cpu_s() -> Option<f64> {
+    let stat = std::fs::read_to_string("/proc/thread-self/stat").ok()?;
+    // Fields after the parenthesised command name; utime and stime are the 12th and 13th of them.
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
 }
 
 /// The Azure Kinect layout (centre + six on a 40 mm circle), the benchmark's array.
@@ -46,6 +60,7 @@ pub fn run(geometry: &ArrayGeometry, cfg: &SslConfig, signal: &[Vec<f32>]) -> Re
     let chans: Vec<&[f32]> = signal.iter().map(|c| c.as_slice()).collect();
     let (mut frames, mut updated, mut speech) = (0u64, 0u64, 0usize);
     let bins = loc.derived().bins;
+    let cpu0 = thread_cpu_s();
     let start = Instant::now();
     // 10 ms chunks, as a live capture callback would deliver them.
     let chunk = cfg.sample_rate_hz as usize / 100;
@@ -62,6 +77,7 @@ pub fn run(geometry: &ArrayGeometry, cfg: &SslConfig, signal: &[Vec<f32>]) -> Re
         t = end;
     }
     let wall_s = start.elapsed().as_secs_f64();
+    let cpu_s = cpu0.zip(thread_cpu_s()).map(|(a, b)| b - a);
     let audio_s = len as f64 / cfg.sample_rate_hz as f64;
     Ok(BenchReport {
         audio_s,
@@ -74,5 +90,7 @@ pub fn run(geometry: &ArrayGeometry, cfg: &SslConfig, signal: &[Vec<f32>]) -> Re
         frames,
         updated_fraction: updated as f64 / frames.max(1) as f64,
         speech_bin_fraction: speech as f64 / (frames.max(1) * bins as u64) as f64,
+        cpu_s,
+        isa: loc.isa_name(),
     })
 }

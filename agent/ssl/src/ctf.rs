@@ -519,6 +519,7 @@ pub struct DirectRls {
     p: Vec<Complex64>,
     x: Vec<Complex64>,
     g: Vec<Complex64>,
+    xtp: Vec<Complex64>,
 }
 
 impl DirectRls {
@@ -528,7 +529,8 @@ impl DirectRls {
         for i in 0..n {
             p[i * n + i] = Complex64::new(rls_init, 0.0);
         }
-        Self { mics, taps, n, forgetting, p, x: vec![Complex64::default(); n], g: vec![Complex64::default(); n] }
+        let z = vec![Complex64::default(); n];
+        Self { mics, taps, n, forgetting, p, x: z.clone(), g: z.clone(), xtp: z }
     }
 
     /// One speech frame: `phi[m * Q + q]` is the spectrally subtracted cross-PSD of microphone m at lag q.
@@ -556,18 +558,17 @@ impl DirectRls {
                 for c in 0..n {
                     den += self.x[c] * self.g[c];
                 }
-                let gs: Vec<Complex64> = self.g.iter().map(|v| v / den).collect();
-                let mut xtp = vec![Complex64::default(); n];
+                self.g.iter_mut().for_each(|v| *v /= den);
                 for c in 0..n {
                     let mut acc = Complex64::default();
                     for r in 0..n {
                         acc += self.x[r] * self.p[r * n + c];
                     }
-                    xtp[c] = acc;
+                    self.xtp[c] = acc;
                 }
                 for r in 0..n {
                     for c in 0..n {
-                        self.p[r * n + c] -= gs[r] * xtp[c];
+                        self.p[r * n + c] -= self.g[r] * self.xtp[c];
                     }
                 }
             }

@@ -10,6 +10,20 @@
 //! SRP-PHAT baseline on the same frames.
 //!
 //! Azimuths are in the mic frame (x, y in the array plane, z up), counter-clockwise from +x, in (-180, 180].
+//! Frame times are window centres: (index * hop + window / 2) / fs after the first sample pushed (plus an
+//! optional start time). Peak regions are reported as `left_deg <= azimuth_deg <= right_deg`, unwrapped.
+//!
+//! # Where this departs from the reference, and why
+//! - CTF solve: the information form with a partial Cholesky in place of 21 Sherman-Morrison steps on P (same
+//!   result, checked against the direct form in `ctf` tests; cheaper and numerically steadier). Pivots are floored
+//!   at 1e-14 of the diagonal so a nearly singular bin stays finite; a bin that still goes non-finite (NaN input)
+//!   restarts its recursion.
+//! - Minimum tracking ignores the L warm-up frames: the recursive averages ramp up from zero there and would pin
+//!   the noise floor far too low for the next 3 s.
+//! - The template fold is applied to the features only: every template has modulus 0.5, which the fold maps to
+//!   itself.
+//! - With the reference constants (eta = 0.07, gamma = 0.1) the weights trail a moving source by about 0.6 s
+//!   (the features themselves by ~0.1 s); `step_size` and `entropy_weight` trade that latency for jitter.
 
 pub mod audio;
 pub mod bench;

@@ -21,8 +21,10 @@ pub struct Feature {
 /// c <- c (1 - |c|) / |c|. The template means all have modulus 0.5, which the fold leaves unchanged.
 #[inline]
 pub fn normalise_and_fold(c: Complex64) -> Complex64 {
-    let v = c / (1.0 + c.norm());
-    let a = v.norm();
+    // sqrt(norm_sqr) instead of norm(): hypot's overflow care costs more than the rest of this path, and a
+    // non-finite result is dropped by the caller.
+    let v = c / (1.0 + c.norm_sqr().sqrt());
+    let a = v.norm_sqr().sqrt();
     if a > 0.5 { v * ((1.0 - a) / a) } else { v }
 }
 
@@ -40,7 +42,7 @@ pub fn extract_features(
         // a = P[j0,i0] / P[i0,i0]: reference i. b = P[j0,j0] / P[i0,j0]: reference j, inverted.
         let a = block[i * mics + j] / block[i * mics + i];
         let b = block[j * mics + j] / block[j * mics + i];
-        let s = (Complex64::new(1.0, 0.0) + a * b.conj()).norm() / ((1.0 + a.norm_sqr()) * (1.0 + b.norm_sqr())).sqrt();
+        let s = ((Complex64::new(1.0, 0.0) + a * b.conj()).norm_sqr() / ((1.0 + a.norm_sqr()) * (1.0 + b.norm_sqr()))).sqrt();
         if s > consistency_min && s.is_finite() {
             let c = normalise_and_fold((a + b) * 0.5);
             if c.re.is_finite() && c.im.is_finite() && out.len() < out.capacity() {
@@ -230,6 +232,7 @@ fn grad_generic<const FMA: bool>(a: &mut GradArgs<'_>) {
         let (l8, l_tail) = lik.as_chunks_mut::<8>();
         let mut zl = [0.0f64; 8];
         for (((mr, mi), w), out) in mr8.iter().zip(mi8).zip(w8).zip(l8.iter_mut()) {
+            let (mr, mi) = (*mr, *mi);
             let mut x = [0.0; 8];
             for l in 0..8 {
                 let dr = cr - mr[l];
@@ -237,9 +240,11 @@ fn grad_generic<const FMA: bool>(a: &mut GradArgs<'_>) {
                 x[l] = -madd::<FMA>(dr, dr, di * di) * a.inv_variance;
             }
             let e = exp_nonpos8::<FMA>(x);
+            // Whole-array copies keep the loads and stores full-width.
+            *out = e;
+            let wv = *w;
             for l in 0..8 {
-                out[l] = e[l];
-                zl[l] = madd::<FMA>(w[l], e[l], zl[l]);
+                zl[l] = madd::<FMA>(wv[l], e[l], zl[l]);
             }
         }
         let mut z = zl.iter().sum::<f64>();

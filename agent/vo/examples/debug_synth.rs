@@ -15,6 +15,7 @@ fn main() {
         let a = Instant::now();
         let (gray, depth) = scene.render(&cam, t_world_cam);
         trender += a.elapsed().as_secs_f64();
+        *af_vo::tracker::DEBUG_GT.lock().unwrap() = Some(t0.inverse() * t_world_cam);
         let a = Instant::now();
         let r = tracker.track(i, i as f64 / 30.0, &gray, &depth, None).unwrap();
         ttrack += a.elapsed().as_secs_f64();

@@ -7,6 +7,11 @@ pub use af_common::dataset::DepthImage;
 use crate::camera::Pinhole;
 use crate::orb::{Descriptor, Features, KeyPoint};
 
+/// Half-size (pixels at the keypoint's level) of the window checked for depth discontinuities, and the
+/// largest relative depth change allowed inside it (a smooth surface seen at up to about 70 degrees).
+const DISCONTINUITY_RADIUS: usize = 2;
+const DISCONTINUITY_FRACTION: f32 = 0.04;
+
 /// Grid cell size in pixels for radius searches.
 const CELL: f32 = 16.0;
 
@@ -62,8 +67,9 @@ pub struct Frame {
 
 impl Frame {
     /// Attaches depth to the features: the depth image's value at each keypoint's pixel, kept only inside
-    /// `[depth_min, depth_max]` metres (the sensor's trustworthy range).
-    pub fn new(index: usize, stamp: f64, features: Features, depth: &DepthImage, depth_min: f64, depth_max: f64) -> Self {
+    /// `[depth_min, depth_max]` metres (the sensor's trustworthy range) and away from depth discontinuities.
+    /// `scales[l]` is the size of a level-`l` pixel in full-resolution pixels.
+    pub fn new(index: usize, stamp: f64, features: Features, depth: &DepthImage, depth_min: f64, depth_max: f64, scales: &[f64]) -> Self {
         let (w, h) = (depth.width as usize, depth.height as usize);
         let kd = features
             .keypoints
@@ -72,7 +78,25 @@ impl Frame {
                 let u = (k.u.round().max(0.0) as usize).min(w - 1);
                 let v = (k.v.round().max(0.0) as usize).min(h - 1);
                 let z = depth.data[v * w + u];
-                if (z as f64) >= depth_min && (z as f64) <= depth_max { z } else { 0.0 }
+                if !((z as f64) >= depth_min && (z as f64) <= depth_max) {
+                    return 0.0;
+                }
+                // A corner on a depth discontinuity (an occluding contour) is not a fixed 3D point: it slides
+                // along the background as the camera moves, and its depth is either side's. Such keypoints
+                // keep no depth, so they never become map points.
+                let s = scales.get(k.level as usize).copied().unwrap_or(1.0);
+                let r = (DISCONTINUITY_RADIUS as f64 * s).round() as usize;
+                let (u0, u1) = (u.saturating_sub(r), (u + r).min(w - 1));
+                let (v0, v1) = (v.saturating_sub(r), (v + r).min(h - 1));
+                let tol = DISCONTINUITY_FRACTION * z;
+                for y in v0..=v1 {
+                    for &d in &depth.data[y * w + u0..=y * w + u1] {
+                        if (d - z).abs() > tol {
+                            return 0.0;
+                        }
+                    }
+                }
+                z
             })
             .collect();
         let grid = Grid::build(&features.keypoints, w, h);
@@ -146,14 +170,23 @@ mod tests {
     #[test]
     fn keypoint_depth_respects_the_sensor_range() {
         let mut depth = DepthImage::new(64, 48);
-        depth.set(10, 10, 1.5);
+        for y in 0..48 {
+            for x in 0..64 {
+                depth.set(x, y, 1.5);
+            }
+        }
         depth.set(20, 10, 0.2);
         depth.set(30, 10, 9.0);
-        let kps = vec![kp(10.2, 9.8, 0), kp(20.0, 10.0, 0), kp(30.0, 10.0, 0), kp(40.0, 10.0, 0)];
-        let feats = Features { keypoints: kps, descriptors: vec![[0u8; 32]; 4] };
-        let f = Frame::new(0, 0.0, feats, &depth, 0.3, 8.0);
-        assert_eq!(f.depth, vec![1.5, 0.0, 0.0, 0.0]);
-        assert_eq!(f.n_with_depth(), 1);
+        // A step in depth two pixels from the keypoint at (50, 20).
+        for y in 0..48 {
+            depth.set(52, y, 3.0);
+        }
+        let kps = vec![kp(10.2, 9.8, 0), kp(20.0, 13.0, 0), kp(30.0, 10.0, 0), kp(50.0, 20.0, 0), kp(45.0, 20.0, 0)];
+        let feats = Features { keypoints: kps, descriptors: vec![[0u8; 32]; 5] };
+        let f = Frame::new(0, 0.0, feats, &depth, 0.3, 8.0, &[1.0]);
+        // Out of range (0.2 m and 9 m) and next to a depth step: no depth.
+        assert_eq!(f.depth, vec![1.5, 1.5, 0.0, 0.0, 1.5]);
+        assert_eq!(f.n_with_depth(), 3);
     }
 
     #[test]
@@ -162,7 +195,7 @@ mod tests {
         let n = kps.len();
         let feats = Features { keypoints: kps.clone(), descriptors: vec![[0u8; 32]; n] };
         let depth = DepthImage::from_vec(640, 480, vec![1.0; 640 * 480]).unwrap();
-        let f = Frame::new(0, 0.0, feats, &depth, 0.3, 8.0);
+        let f = Frame::new(0, 0.0, feats, &depth, 0.3, 8.0, &[1.0]);
         for &(u, v, r) in &[(100.0, 100.0, 30.0), (0.0, 0.0, 50.0), (630.0, 470.0, 40.0), (320.0, 240.0, 5.0)] {
             let mut got = Vec::new();
             f.for_each_near(u, v, r, 1, 2, |i| got.push(i));

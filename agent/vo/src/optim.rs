@@ -1,14 +1,18 @@
 //! Pose-only optimisation: the camera pose that best explains the matched map points.
 //!
 //! Each match contributes its reprojection error and, when the keypoint has a depth, a third residual on
-//! the "virtual right image" coordinate `u - bf / z` (ORB-SLAM's RGB-D trick). Working in that coordinate
-//! gives depth an error that grows with distance the way a stereo/structured-light sensor's does, so
-//! far-away depths do not dominate. Residuals are weighted by the keypoint's pyramid scale, passed through a
-//! Huber kernel, and minimised with Levenberg-Marquardt on SE(3). Outliers are re-classified by a chi-square
+//! the disparity `bf / z` of a virtual stereo pair with baseline `b` (after ORB-SLAM's RGB-D trick, which uses
+//! the right-image coordinate `u - bf / z` instead). An error `dz` in depth moves the disparity by
+//! `bf dz / z^2`, so a depth sensor whose noise grows as `k z^2` has a constant noise `bf k` there: the third
+//! residual gets that sigma, the image residuals the keypoint's pyramid scale. Keeping it separate from `u`
+//! matters: ORB-SLAM's right coordinate carries the keypoint's horizontal noise too, so it cannot be weighted
+//! above the pixel sigma, which discounts depth about tenfold and leaves rotation and sideways translation
+//! barely separable when the view is deep.
+//! Residuals pass through a Huber kernel and are minimised with Levenberg-Marquardt on SE(3). Outliers are re-classified by a chi-square
 //! test after every round and left out of the next one; the last round drops the kernel.
 
 use af_common::se3::{hat, se3_exp};
-use nalgebra::{Isometry3, Matrix3x6, Matrix6, Vector2, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix3, Matrix3x6, Matrix6, Vector2, Vector3, Vector6};
 
 use crate::camera::Pinhole;
 
@@ -27,6 +31,16 @@ pub struct Observation {
     pub depth: f64,
     /// 1 / sigma^2 of the keypoint position (sigma = the level's scale).
     pub inv_sigma2: f64,
+    /// 1 / sigma^2 of the virtual right coordinate `u - bf / z` (used when `depth > 0`).
+    pub inv_sigma2_r: f64,
+}
+
+impl Observation {
+    /// Weighted squared error (chi-square with 2 or 3 degrees of freedom) of a residual.
+    #[inline]
+    fn chi2(&self, e: &Vector3<f64>) -> f64 {
+        (e.x * e.x + e.y * e.y) * self.inv_sigma2 + e.z * e.z * self.inv_sigma2_r
+    }
 }
 
 /// Settings of [`optimise_pose`].
@@ -59,21 +73,20 @@ fn residual(cam: &Pinhole, bf: f64, t_cam_odom: &Isometry3<f64>, o: &Observation
     let stereo = o.depth > 0.0;
     let mut e = Vector3::new(o.uv.x - u, o.uv.y - v, 0.0);
     // d(pred)/d(p_cam)
-    let mut jp = nalgebra::Matrix3::new(
+    let mut jp = Matrix3::new(
         cam.fx * iz, 0.0, -cam.fx * p.x * iz2,
         0.0, cam.fy * iz, -cam.fy * p.y * iz2,
         0.0, 0.0, 0.0,
     );
     if stereo {
-        let ur_meas = o.uv.x - bf / o.depth;
-        let ur = u - bf * iz;
-        e.z = ur_meas - ur;
-        jp[(2, 0)] = jp[(0, 0)];
-        jp[(2, 2)] = jp[(0, 2)] + bf * iz2;
+        // Disparity-like residual bf / z: independent of the image residuals, with a constant sigma under
+        // the quadratic depth noise model.
+        e.z = bf / o.depth - bf * iz;
+        jp[(2, 2)] = -bf * iz2;
     }
     // d(p_cam)/d(xi) for T <- exp(xi) T, xi = [rho; phi]: [I, -[p]x].
     let mut dp = Matrix3x6::zeros();
-    dp.fixed_view_mut::<3, 3>(0, 0).copy_from(&nalgebra::Matrix3::identity());
+    dp.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
     dp.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-hat(&p.coords)));
     Some((e, jp * dp, stereo))
 }
@@ -109,7 +122,7 @@ pub fn optimise_pose(
                 }
                 match residual(cam, cfg.bf, t, o) {
                     Some((e, _, st)) => {
-                        let chi2 = e.norm_squared() * o.inv_sigma2;
+                        let chi2 = o.chi2(&e);
                         c += if robust { huber_cost(chi2, thresholds(st)) } else { chi2 };
                     }
                     None => c += 1e6,
@@ -128,11 +141,12 @@ pub fn optimise_pose(
                     continue;
                 }
                 let Some((e, j, st)) = residual(cam, cfg.bf, t_cam_odom, o) else { continue };
-                let chi2 = e.norm_squared() * o.inv_sigma2;
-                let w = o.inv_sigma2 * if robust { huber_weight(chi2, thresholds(st)) } else { 1.0 };
+                let chi2 = o.chi2(&e);
+                let k = if robust { huber_weight(chi2, thresholds(st)) } else { 1.0 };
+                let wm = Matrix3::from_diagonal(&Vector3::new(o.inv_sigma2, o.inv_sigma2, o.inv_sigma2_r)) * k;
                 let jt = j.transpose();
-                h += jt * j * w;
-                g += jt * e * w;
+                h += jt * wm * j;
+                g += jt * (wm * e);
                 n += 1;
             }
             if n < 3 {
@@ -148,7 +162,10 @@ pub fn optimise_pose(
                     lambda *= 10.0;
                     continue;
                 };
-                let cand = se3_exp(&step) * *t_cam_odom;
+                let mut cand = se3_exp(&step) * *t_cam_odom;
+                // Products of unit quaternions drift off the unit sphere by rounding; the velocity model
+                // multiplies poses with poses every frame and would amplify that drift exponentially.
+                cand.rotation.renormalize();
                 let c = cost_of(&cand, outlier);
                 if c < cost {
                     *t_cam_odom = cand;
@@ -166,12 +183,17 @@ pub fn optimise_pose(
         // Re-classify every observation, including those left out of this round.
         for (o, out) in obs.iter().zip(outlier.iter_mut()) {
             *out = match residual(cam, cfg.bf, t_cam_odom, o) {
-                Some((e, _, st)) => e.norm_squared() * o.inv_sigma2 > thresholds(st),
+                Some((e, _, st)) => o.chi2(&e) > thresholds(st),
                 None => true,
             };
         }
     }
     outlier.iter().filter(|&&o| !o).count()
+}
+
+/// Total chi-square (no kernel) of the observations not flagged as outliers, under `t_cam_odom`.
+pub fn total_chi2(cam: &Pinhole, cfg: &PoseOptConfig, t_cam_odom: &Isometry3<f64>, obs: &[Observation]) -> f64 {
+    obs.iter().map(|o| residual(cam, cfg.bf, t_cam_odom, o).map_or(1e6, |(e, _, _)| o.chi2(&e).min(50.0))).sum()
 }
 
 /// Squared reprojection error (pixels^2, no weighting) of an observation under `t_cam_odom`.
@@ -208,7 +230,7 @@ mod tests {
                 continue;
             }
             let p_odom = t_cam_odom.inverse() * nalgebra::Point3::from(p_cam);
-            out.push(Observation { p_odom: p_odom.coords, uv, depth: z, inv_sigma2: 1.0 });
+            out.push(Observation { p_odom: p_odom.coords, uv, depth: z, inv_sigma2: 1.0, inv_sigma2_r: 1.0 });
         }
         out
     }

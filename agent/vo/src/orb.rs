@@ -110,6 +110,9 @@ pub struct OrbExtractor {
     height: usize,
     scales: Vec<f64>,
     quota: Vec<usize>,
+    /// Full-resolution pixels per level pixel, per axis (the rounded level sizes make it differ slightly
+    /// from the nominal scale).
+    ratio: Vec<(f64, f64)>,
     pyramid: Vec<Mat>,
     orb: Ptr<ORB>,
     umax: [i32; (HALF_PATCH + 1) as usize],
@@ -140,9 +143,11 @@ impl OrbExtractor {
         let assigned: usize = quota[..cfg.n_levels - 1].iter().sum();
         quota[cfg.n_levels - 1] = cfg.n_features.saturating_sub(assigned);
         let mut pyramid = Vec::with_capacity(cfg.n_levels);
+        let mut ratio = Vec::with_capacity(cfg.n_levels);
         for s in &scales {
             let (w, h) = level_size(width, height, *s);
             pyramid.push(Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, core::Scalar::all(0.0))?);
+            ratio.push((width as f64 / w as f64, height as f64 / h as f64));
         }
         // One level at a time: the pyramid is ours, ORB only computes descriptors of given keypoints.
         let orb = ORB::create(cfg.n_features as i32, cfg.scale_factor as f32, 1, EDGE, 0, 2, ORB_ScoreType::FAST_SCORE, 31, cfg.fast_threshold)?;
@@ -151,7 +156,7 @@ impl OrbExtractor {
         for (v, m) in umax.iter_mut().enumerate() {
             *m = (r2 - (v * v) as f64).sqrt().floor() as i32;
         }
-        Ok(Self { cfg, width, height, scales, quota, pyramid, orb, umax, corners: Vector::new() })
+        Ok(Self { cfg, width, height, scales, quota, ratio, pyramid, orb, umax, corners: Vector::new() })
     }
 
     pub fn config(&self) -> &OrbConfig {
@@ -201,7 +206,7 @@ impl OrbExtractor {
         let img = &self.pyramid[level];
         let (lw, lh) = (img.cols(), img.rows());
         features2d::fast(img, &mut self.corners, self.cfg.fast_min_threshold, true)?;
-        let scale = self.scales[level];
+        let (rx, ry) = self.ratio[level];
         let inner_w = (lw - 2 * EDGE - 2).max(1) as f64;
         let inner_h = (lh - 2 * EDGE - 2).max(1) as f64;
         // Cells sized so that there are about as many cells as features wanted: one corner per cell first.
@@ -217,8 +222,8 @@ impl OrbExtractor {
                 continue;
             }
             if let Some(m) = mask {
-                let u0 = ((x as f64 * scale).round() as usize).min(self.width - 1);
-                let v0 = ((y as f64 * scale).round() as usize).min(self.height - 1);
+                let u0 = (to_full(x as f64, rx).round().max(0.0) as usize).min(self.width - 1);
+                let v0 = (to_full(y as f64, ry).round().max(0.0) as usize).min(self.height - 1);
                 if m[v0 * self.width + u0] != 0 {
                     continue;
                 }
@@ -281,12 +286,12 @@ impl OrbExtractor {
         if desc.cols() != 32 || bytes.len() != n * 32 {
             return Err(VoError::Config(format!("ORB returned {}x{} descriptors for {n} keypoints", desc.rows(), desc.cols())));
         }
-        let scale = self.scales[level] as f32;
+        let (rx, ry) = self.ratio[level];
         for (i, kp) in kps.iter().enumerate() {
             let p = kp.pt();
             out.keypoints.push(KeyPoint {
-                u: p.x * scale,
-                v: p.y * scale,
+                u: to_full(p.x as f64, rx) as f32,
+                v: to_full(p.y as f64, ry) as f32,
                 level: level as u8,
                 angle: kp.angle(),
                 response: kp.response(),
@@ -296,6 +301,42 @@ impl OrbExtractor {
             out.descriptors.push(d);
         }
         Ok(())
+    }
+}
+
+/// Full-resolution coordinate of a level coordinate. Pixel centres sit at integers and a resized image
+/// keeps the image borders aligned, so centres map as `(x + 1/2) r - 1/2`, not `x r` (which would shift
+/// features of the coarse levels by up to 1.3 pixels towards the top left).
+#[inline]
+fn to_full(x: f64, r: f64) -> f64 {
+    (x + 0.5) * r - 0.5
+}
+
+/// OpenCV's ORB as it comes (strongest corners image-wide, Harris-ranked): the baseline the benchmark
+/// measures the extractor against.
+pub struct PlainOrb {
+    orb: Ptr<ORB>,
+    image: Mat,
+}
+
+impl PlainOrb {
+    pub fn new(n_features: usize, width: usize, height: usize) -> Result<Self, VoError> {
+        let orb = ORB::create(n_features as i32, 1.2, 8, 31, 0, 2, ORB_ScoreType::HARRIS_SCORE, 31, 20)?;
+        let image = Mat::new_rows_cols_with_default(height as i32, width as i32, core::CV_8UC1, core::Scalar::all(0.0))?;
+        Ok(Self { orb, image })
+    }
+
+    /// Detects and describes; returns the number of features.
+    pub fn detect_and_compute(&mut self, gray: &[u8]) -> Result<usize, VoError> {
+        let buf = self.image.data_bytes_mut()?;
+        if buf.len() != gray.len() {
+            return Err(VoError::BufferSize { got: gray.len(), w: self.image.cols() as usize, h: self.image.rows() as usize });
+        }
+        buf.copy_from_slice(gray);
+        let mut kps: Vector<KeyPoint_> = Vector::new();
+        let mut desc = Mat::default();
+        self.orb.detect_and_compute(&self.image, &core::no_array(), &mut kps, &mut desc, false)?;
+        Ok(kps.len())
     }
 }
 

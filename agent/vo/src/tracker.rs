@@ -37,6 +37,8 @@ pub struct TrackerConfig {
     pub orb: OrbConfig,
     /// Baseline of the virtual stereo pair that turns depth into a third reprojection residual, metres.
     pub virtual_baseline: f64,
+    /// Depth noise model `sigma_z = depth_noise * z^2` (1/m): the weight of measured depth in tracking.
+    pub depth_noise: f64,
     /// Points closer than this many baselines count as "close" (well-measured) for keyframe decisions
     /// and point creation.
     pub close_depth_baselines: f64,
@@ -73,6 +75,7 @@ impl Default for TrackerConfig {
         Self {
             orb: OrbConfig::default(),
             virtual_baseline: 0.08,
+            depth_noise: 0.004,
             close_depth_baselines: 40.0,
             init_min_points: 150,
             frame_window: 10.0,
@@ -97,6 +100,9 @@ impl TrackerConfig {
         let bad = |m: &str| Err(VoError::Config(m.to_string()));
         if !(self.virtual_baseline > 0.0 && self.virtual_baseline.is_finite()) {
             return bad("virtual_baseline must be positive");
+        }
+        if !(self.depth_noise > 0.0 && self.depth_noise.is_finite()) {
+            return bad("depth_noise must be positive");
         }
         if !(self.frame_window > 0.0 && self.map_window > 0.0) {
             return bad("search windows must be positive");
@@ -178,6 +184,8 @@ pub struct Tracker {
     extractor: OrbExtractor,
     scales: Vec<f64>,
     inv_sigma2: Vec<f64>,
+    /// 1 / sigma^2 of the virtual right coordinate (from the depth noise model).
+    inv_sigma2_r: f64,
     pose_cfg: PoseOptConfig,
     map: Map,
     epoch: u32,
@@ -205,6 +213,8 @@ impl Tracker {
         let scales = cfg.orb.scales();
         let inv_sigma2 = scales.iter().map(|s| 1.0 / (s * s)).collect();
         let pose_cfg = PoseOptConfig::new(&cam, cfg.virtual_baseline);
+        let sigma_r = pose_cfg.bf * cfg.depth_noise;
+        let inv_sigma2_r = 1.0 / (sigma_r * sigma_r);
         let map = Map::new(Self::map_config(&cfg, cam));
         Ok(Self {
             cfg,
@@ -214,6 +224,7 @@ impl Tracker {
             extractor,
             scales,
             inv_sigma2,
+            inv_sigma2_r,
             pose_cfg,
             map,
             epoch: 0,
@@ -266,7 +277,7 @@ impl Tracker {
             return Err(VoError::ImageSize { got_w: depth.width as usize, got_h: depth.height as usize, want_w: w, want_h: h });
         }
         let features = self.extractor.extract(gray, mask)?;
-        let frame = Frame::new(index, stamp, features, depth, self.depth_min, self.depth_max);
+        let frame = Frame::new(index, stamp, features, depth, self.depth_min, self.depth_max, &self.scales);
         Ok(self.track_frame(frame))
     }
 
@@ -312,7 +323,11 @@ impl Tracker {
                 }
                 self.lost_frames = 0;
                 let t_odom_cam = t_cam_odom.inverse();
-                self.velocity = self.last.as_ref().map(|l| t_cam_odom * l.t_cam_odom.inverse());
+                self.velocity = self.last.as_ref().map(|l| {
+                    let mut v = t_cam_odom * l.t_cam_odom.inverse();
+                    v.rotation.renormalize();
+                    v
+                });
                 self.t_odom_cam_last = t_odom_cam;
                 let kf = if self.need_keyframe(&frame, &matches, n) { Some(self.create_keyframe(&frame, &t_cam_odom, &matches)) } else { None };
                 // After a keyframe the next frame is matched against its new points too.
@@ -388,6 +403,7 @@ impl Tracker {
             uv: Vector2::new(k.u as f64, k.v as f64),
             depth: frame.depth[i] as f64,
             inv_sigma2: self.inv_sigma2[k.level as usize],
+            inv_sigma2_r: self.inv_sigma2_r,
         }
     }
 
@@ -444,7 +460,9 @@ impl Tracker {
                 radius: 0.0,
                 min_level: k.level.saturating_sub(1),
                 max_level: k.level + 1,
-                desc: last.frame.descriptors[i],
+                // The map point's representative descriptor (the most typical of its observations), as the
+                // local-map search uses: one odd observation in the last frame does not decide the match.
+                desc: mp.desc,
                 angle: Some(k.angle),
             });
         }
@@ -454,7 +472,7 @@ impl Tracker {
                 p.radius = self.level_window(l, self.cfg.frame_window) * widen;
             }
             matches = Matches::new(frame.len());
-            search_projected(frame, &projected, TH_HIGH, 1.0, true, &mut matches);
+            search_projected(frame, &projected, 64, 0.9, true, &mut matches);
             if matches.count() >= self.cfg.min_motion_matches {
                 break;
             }
@@ -654,17 +672,11 @@ impl Tracker {
                 self.map.add_observation(*id, kf, i);
             }
         }
-        // New points from unmatched keypoints with depth: all the close ones, and the nearest far ones
-        // until there are at least 100 (far depth is noisy, but a far-only view still needs points).
-        let close = self.close_depth();
-        let mut cands: Vec<(f32, usize)> = (0..frame.len())
-            .filter(|&i| matches.point[i].is_none() && frame.depth[i] > 0.0)
-            .map(|i| (frame.depth[i], i))
-            .collect();
-        cands.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
-        for (n, &(z, i)) in cands.iter().enumerate() {
-            if z as f64 > close && n >= 100 {
-                break;
+        // New points from every unmatched keypoint with depth. Far depths are noisy, but the virtual-stereo
+        // residual weighs them accordingly, and there is no triangulation to add points later.
+        for i in 0..frame.len() {
+            if matches.point[i].is_some() {
+                continue;
             }
             if let Some(pc) = frame.point(&self.cam, i) {
                 let pos = (t_odom_cam * Point3::from(pc)).coords;
@@ -731,8 +743,8 @@ impl Tracker {
                 let mut chi2 = (eu * eu + ev * ev) * inv_s2;
                 let z = view.depth[i] as f64;
                 let th = if z > 0.0 {
-                    let er = (uv.x - self.pose_cfg.bf / pc.z) - (kp.u as f64 - self.pose_cfg.bf / z);
-                    chi2 += er * er * inv_s2;
+                    let er = self.pose_cfg.bf / z - self.pose_cfg.bf / pc.z;
+                    chi2 += er * er * self.inv_sigma2_r;
                     CHI2_STEREO
                 } else {
                     CHI2_MONO

@@ -282,30 +282,29 @@ mod tests {
         let l = parse_list(text, &p()).unwrap();
         assert_eq!(l.len(), 2);
         assert_eq!((l[1].stamp, l[1].line), (0.6, 5));
-        let e = parse_list("0.5 a.png\n0.4 b.png\n", &p())
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.starts_with("rgb.txt:2:") && e.contains("not after"),
-            "{e}"
-        );
-        let e = parse_list("0.5 a.png\nnan b.png\n", &p())
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.starts_with("rgb.txt:2:") && e.contains("non-finite"),
-            "{e}"
-        );
-        let e = parse_list("0.5 a.png extra\n", &p())
-            .unwrap_err()
-            .to_string();
-        assert!(e.starts_with("rgb.txt:1:") && e.contains("3 fields"), "{e}");
-        let e = parse_list("0.5 ../a.png\n", &p()).unwrap_err().to_string();
-        assert!(e.contains("relative"), "{e}");
-        let e = parse_list("0.5 a.png\n0.5 b.png\n", &p())
-            .unwrap_err()
-            .to_string();
-        assert!(e.starts_with("rgb.txt:2:"), "{e}");
+        let err = |text: &str| parse_list(text, &p()).unwrap_err().to_string();
+        for (text, want) in [
+            (
+                "0.5 a.png\n0.4 b.png\n",
+                "rgb.txt:2: timestamp 0.4 is not after 0.5",
+            ),
+            (
+                "0.5 a.png\n0.5 b.png\n",
+                "rgb.txt:2: timestamp 0.5 is not after 0.5",
+            ),
+            ("0.5 a.png\nnan b.png\n", "rgb.txt:2: non-finite"),
+            (
+                "0.5 a.png extra\n",
+                "rgb.txt:1: expected `timestamp path`, found 3 fields",
+            ),
+            (
+                "0.5 ../a.png\n",
+                "rgb.txt:1: path ../a.png must be relative",
+            ),
+        ] {
+            let e = err(text);
+            assert!(e.starts_with(want), "{text:?}: {e}");
+        }
     }
 
     #[test]

@@ -84,7 +84,13 @@ impl<const D: usize> Optimizer<D> {
         let m = graph.num_edges();
         let candidates: Vec<usize> = (0..m).filter(|&k| !graph.edges()[k].known_inlier).collect();
         let mut weights = vec![1.0; m];
-        let initial = self.optimize_weighted(graph, Some(&weights))?;
+        // The least-squares start only has to rank residuals: a few iterations suffice (with gross outliers
+        // least squares converges slowly, and its optimum is not worth reaching).
+        let full = self.options.max_iterations;
+        self.options.max_iterations = gnc.inner_iterations.max(1);
+        let initial = self.optimize_weighted(graph, Some(&weights));
+        self.options.max_iterations = full;
+        let initial = initial?;
         let mut iterations = initial.iterations;
         let chi2 = |g: &PoseGraph<P, D>, k: usize| g.edge_chi2(k, model);
         let s_max = candidates.iter().map(|&k| chi2(graph, k)).fold(0.0f64, f64::max);
@@ -93,7 +99,6 @@ impl<const D: usize> Optimizer<D> {
         if s_max > c2 {
             converged = false;
             let mut mu = c2 / (2.0 * s_max - c2);
-            let full = self.options.max_iterations;
             self.options.max_iterations = gnc.inner_iterations.max(1);
             let result = (|| {
                 while outer < gnc.max_outer_iterations {

@@ -201,6 +201,11 @@ impl<P: GraphPose<D>, const D: usize> PoseGraph<P, D> {
 
     /// Connected components: a component label per node.
     pub fn components(&self) -> Vec<usize> {
+        self.components_of(None)
+    }
+
+    /// Components over the edges marked active (all edges for `None`).
+    fn components_of(&self, active: Option<&[bool]>) -> Vec<usize> {
         let n = self.keys.len();
         let mut parent: Vec<usize> = (0..n).collect();
         fn find(parent: &mut [usize], mut x: usize) -> usize {
@@ -210,7 +215,10 @@ impl<P: GraphPose<D>, const D: usize> PoseGraph<P, D> {
             }
             x
         }
-        for &(i, j) in &self.ends {
+        for (k, &(i, j)) in self.ends.iter().enumerate() {
+            if active.is_some_and(|a| !a[k]) {
+                continue;
+            }
             let (a, b) = (find(&mut parent, i), find(&mut parent, j));
             if a != b {
                 parent[a.max(b)] = a.min(b);
@@ -222,19 +230,27 @@ impl<P: GraphPose<D>, const D: usize> PoseGraph<P, D> {
     /// The nodes the optimiser holds constant: user-fixed nodes plus, in every connected component without
     /// one, the node with the smallest key.
     pub fn gauge_fixed(&self) -> Vec<bool> {
-        let comp = self.components();
+        self.gauge_fixed_over(None)
+    }
+
+    /// [`PoseGraph::gauge_fixed`] with components taken over the active edges only (edges a robust solve has
+    /// switched off may split the graph; each part then needs its own gauge).
+    pub(crate) fn gauge_fixed_over(&self, active: Option<&[bool]>) -> Vec<bool> {
+        let comp = self.components_of(active);
         let mut has_fixed = vec![false; self.keys.len()];
-        let mut smallest: HashMap<usize, usize> = HashMap::new();
+        let mut smallest: Vec<Option<usize>> = vec![None; self.keys.len()];
         for (i, &c) in comp.iter().enumerate() {
             has_fixed[c] |= self.fixed[i];
-            let e = smallest.entry(c).or_insert(i);
-            if self.keys[i] < self.keys[*e] {
-                *e = i;
+            match smallest[c] {
+                Some(s) if self.keys[s] <= self.keys[i] => {}
+                _ => smallest[c] = Some(i),
             }
         }
         let mut fixed = self.fixed.clone();
-        for (c, i) in smallest {
-            if !has_fixed[c] {
+        for (c, s) in smallest.iter().enumerate() {
+            if let Some(i) = *s
+                && !has_fixed[c]
+            {
                 fixed[i] = true;
             }
         }

@@ -1,8 +1,9 @@
 //! Poses as optimisation variables: retraction, edge errors and their analytic Jacobians.
 //!
 //! Tangent vectors are ordered translation first, then rotation, as g2o orders information matrices, so file
-//! information matrices are used unchanged. A pose is updated on the right, `X <- X * (Exp(phi), rho)`, i.e.
-//! `R <- R Exp(phi)`, `t <- t + R rho`. The edge error of `i -> j` with measurement `Z = T_i_j` is a function of
+//! information matrices are used unchanged. A pose is updated on the right with the group exponential,
+//! `X <- X * Exp([rho; phi])` (as GTSAM does: large steps follow screw motions, which converges in fewer
+//! iterations on big graphs than updating rotation and translation separately). The edge error of `i -> j` with measurement `Z = T_i_j` is a function of
 //! `E = Z^-1 * X_i^-1 * X_j` (identity when the measurement is met exactly).
 
 use nalgebra::{
@@ -28,17 +29,37 @@ pub trait GraphPose<const D: usize>: Copy + std::fmt::Debug + PartialEq + Send +
     /// `self * other`.
     fn compose(&self, other: &Self) -> Self;
     fn inverse(&self) -> Self;
-    /// `self * (Exp(phi), rho)` for `delta = [rho; phi]`.
+    /// `self * Exp(delta)` with the group exponential, `delta = [rho; phi]`.
     fn retract(&self, delta: &SVector<f64, D>) -> Self;
     /// Error of an edge with inverse measurement `z_inv = Z^-1` between poses `x_i` and `x_j`.
     fn error(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> SVector<f64, D>;
     /// Error and its Jacobians with respect to right perturbations of `x_i` and `x_j`.
-    fn linearize(
-        model: ErrorModel,
-        z_inv: &Self,
-        x_i: &Self,
-        x_j: &Self,
-    ) -> (SVector<f64, D>, SMatrix<f64, D, D>, SMatrix<f64, D, D>);
+    fn linearize(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> Linearization<D>;
+}
+
+/// An edge error linearised at the current poses. The Jacobians share a factor: perturbing `X_j` perturbs
+/// `E` on the right, so `d e / d xi_j = J_E`; perturbing `X_i` perturbs `E` by `-Ad(D^-1)` (`D = X_i^-1 X_j`),
+/// so `d e / d xi_i = -J_E Ad(D^-1)`. Keeping the two factors lets the normal equations be formed with fewer
+/// products.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Linearization<const D: usize> {
+    pub error: SVector<f64, D>,
+    /// `d e / d xi_E`, the Jacobian with respect to a right perturbation of `E`.
+    pub jac_e: SMatrix<f64, D, D>,
+    /// `Ad(D^-1)`.
+    pub adjoint: SMatrix<f64, D, D>,
+}
+
+impl<const D: usize> Linearization<D> {
+    /// `d e / d xi_i`.
+    pub fn jac_i(&self) -> SMatrix<f64, D, D> {
+        -self.jac_e * self.adjoint
+    }
+
+    /// `d e / d xi_j`.
+    pub fn jac_j(&self) -> SMatrix<f64, D, D> {
+        self.jac_e
+    }
 }
 
 fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
@@ -83,6 +104,23 @@ fn adjoint3(t: &Isometry3<f64>) -> Matrix6<f64> {
     ad
 }
 
+/// SE(3) exponential of `[rho; phi]`: rotation `Exp(phi)`, translation `Jl(phi) rho`.
+fn se3_exp(delta: &Vector6<f64>) -> Isometry3<f64> {
+    let rho = Vector3::new(delta[0], delta[1], delta[2]);
+    let phi = Vector3::new(delta[3], delta[4], delta[5]);
+    let theta2 = phi.norm_squared();
+    // Jl(phi) = I + b phi^ + c phi^ phi^ with b = (1 - cos)/theta^2, c = (theta - sin)/theta^3.
+    let (b, c) = if theta2 < 1e-8 {
+        (0.5 - theta2 / 24.0, 1.0 / 6.0 - theta2 / 120.0)
+    } else {
+        let theta = theta2.sqrt();
+        ((1.0 - theta.cos()) / theta2, (theta - theta.sin()) / (theta2 * theta))
+    };
+    let pxr = phi.cross(&rho);
+    let t = rho + b * pxr + c * phi.cross(&pxr);
+    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(phi))
+}
+
 /// The translation part `rho = Jl(phi)^-1 t` of `Log(E)`.
 fn se3_log_translation(t: &Vector3<f64>, phi: &Vector3<f64>, c: f64) -> Vector3<f64> {
     let pxt = phi.cross(t);
@@ -103,11 +141,7 @@ impl GraphPose<6> for Isometry3<f64> {
     }
 
     fn retract(&self, delta: &Vector6<f64>) -> Self {
-        let step = Isometry3::from_parts(
-            Translation3::new(delta[0], delta[1], delta[2]),
-            UnitQuaternion::from_scaled_axis(Vector3::new(delta[3], delta[4], delta[5])),
-        );
-        let mut x = self * step;
+        let mut x = self * se3_exp(delta);
         // Keep the quaternion unit length over many updates.
         x.rotation = UnitQuaternion::new_normalize(x.rotation.into_inner());
         x
@@ -131,7 +165,7 @@ impl GraphPose<6> for Isometry3<f64> {
         }
     }
 
-    fn linearize(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> (Vector6<f64>, Matrix6<f64>, Matrix6<f64>) {
+    fn linearize(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> Linearization<6> {
         let d = x_i.inv_mul(x_j);
         let e = z_inv * d;
         let r_e = e.rotation.to_rotation_matrix().into_inner();
@@ -168,9 +202,7 @@ impl GraphPose<6> for Isometry3<f64> {
                 Vector6::new(t_e.x, t_e.y, t_e.z, v.x, v.y, v.z)
             }
         };
-        // Perturbing X_j perturbs E on the right; perturbing X_i by xi perturbs E by -Ad(D^-1) xi.
-        let jac_i = -jac_e * adjoint3(&d.inverse());
-        (err, jac_i, jac_e)
+        Linearization { error: err, jac_e, adjoint: adjoint3(&d.inverse()) }
     }
 }
 
@@ -217,7 +249,9 @@ impl GraphPose<3> for Isometry2<f64> {
     }
 
     fn retract(&self, delta: &SVector<f64, 3>) -> Self {
-        let mut x = self * Isometry2::new(Vector2::new(delta[0], delta[1]), delta[2]);
+        let (v, _) = se2_v(delta[2]);
+        let t = v * Complex::new(delta[0], delta[1]);
+        let mut x = self * Isometry2::new(Vector2::new(t.re, t.im), delta[2]);
         x.rotation = UnitComplex::new_normalize(x.rotation.into_inner());
         x
     }
@@ -236,12 +270,7 @@ impl GraphPose<3> for Isometry2<f64> {
         }
     }
 
-    fn linearize(
-        model: ErrorModel,
-        z_inv: &Self,
-        x_i: &Self,
-        x_j: &Self,
-    ) -> (SVector<f64, 3>, SMatrix<f64, 3, 3>, SMatrix<f64, 3, 3>) {
+    fn linearize(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> Linearization<3> {
         let d = x_i.inv_mul(x_j);
         let e = z_inv * d;
         let theta = e.rotation.angle();
@@ -267,8 +296,7 @@ impl GraphPose<3> for Isometry2<f64> {
                 SVector::<f64, 3>::new(t.x, t.y, theta)
             }
         };
-        let jac_i = -jac_e * adjoint2(&d.inverse());
-        (err, jac_i, jac_e)
+        Linearization { error: err, jac_e, adjoint: adjoint2(&d.inverse()) }
     }
 }
 
@@ -307,7 +335,8 @@ mod tests {
     fn check<P: GraphPose<D>, const D: usize>(z: &P, x_i: &P, x_j: &P) {
         let z_inv = z.inverse();
         for model in [ErrorModel::Geodesic, ErrorModel::G2o] {
-            let (e, ji, jj) = P::linearize(model, &z_inv, x_i, x_j);
+            let lin = P::linearize(model, &z_inv, x_i, x_j);
+            let (e, ji, jj) = (lin.error, lin.jac_i(), lin.jac_j());
             let e2 = P::error(model, &z_inv, x_i, x_j);
             assert!((e - e2).norm() < 1e-12, "error differs between linearize and error");
             let (ni, nj) = numeric(model, &z_inv, x_i, x_j);
@@ -377,8 +406,15 @@ mod tests {
     #[test]
     fn retraction_moves_along_the_right_perturbation() {
         let x = pose3([1.0, 2.0, 3.0], [0.1, 0.2, 0.3]);
+        // A screw motion: rotation 0.2 about z and translation Jl(phi) rho for rho = (0.1, 0, 0), which is
+        // (sin 0.2, 1 - cos 0.2, 0) * 0.1 / 0.2.
         let y = x.retract(&Vector6::new(0.1, 0.0, 0.0, 0.0, 0.0, 0.2));
-        let expected = x * pose3([0.1, 0.0, 0.0], [0.0, 0.0, 0.2]);
+        let t = Vector3::new(0.2f64.sin(), 1.0 - 0.2f64.cos(), 0.0) * 0.5;
+        let expected = x * Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.2)));
         assert!((y.to_homogeneous() - expected.to_homogeneous()).abs().max() < 1e-14);
+        // The SE(2) exponential agrees with the SE(3) one on planar motions.
+        let p = Isometry2::new(Vector2::new(1.0, 2.0), 0.3).retract(&SVector::<f64, 3>::new(0.1, 0.0, 0.2));
+        let q = Isometry2::new(Vector2::new(1.0, 2.0), 0.3) * Isometry2::new(Vector2::new(t.x, t.y), 0.2);
+        assert!((p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-14);
     }
 }

@@ -88,6 +88,10 @@ pub struct LoadedGraph {
 /// Loads a g2o file, a folder of g2o files (one per robot, as distributed-mapper writes them; inter-robot
 /// edges listed by both robots are kept once) or a Kimera-Multi CSV folder.
 pub fn load(path: &Path) -> Result<LoadedGraph, LoadError> {
+    if !path.exists() {
+        let source = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder");
+        return Err(LoadError::Io { path: path.to_path_buf(), source });
+    }
     if path.is_file() {
         let g = G2oGraph::parse(&read_text(path)?).map_err(|e| e.in_file(path))?;
         return from_g2o(vec![(path.to_path_buf(), g)], path);

@@ -10,7 +10,9 @@ use crate::solver::LinearSystem;
 /// Nonlinear least-squares method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Method {
-    /// Damped steps `(H + lambda diag(H)) d = -g` with a gain-ratio trust region (Nielsen's update).
+    /// Damped steps `(H + lambda diag(H)) d = -g`. The damping follows the gain ratio (Nielsen's update), but may
+    /// fall tenfold after a good step: pose graphs have weak directions (long corridors) whose convergence a
+    /// slowly shrinking damping holds back.
     #[default]
     LevenbergMarquardt,
     /// Undamped steps; stops (and keeps the previous estimate) if a step raises the cost.
@@ -24,13 +26,15 @@ pub struct OptimizerOptions {
     pub error_model: ErrorModel,
     /// Maximum number of linearisations.
     pub max_iterations: usize,
-    /// Converged when an accepted step lowers the cost by less than this fraction of it.
+    /// Converged when an accepted step lowers the cost by less than this fraction of it (GTSAM's default
+    /// relative tolerance).
     pub relative_decrease: f64,
     /// Converged when the cost falls below this value.
     pub absolute_cost: f64,
     /// Converged when no step component exceeds this (metres / radians).
     pub step_tolerance: f64,
-    /// First Levenberg-Marquardt damping, relative to the Hessian diagonal.
+    /// First Levenberg-Marquardt damping, relative to the Hessian diagonal. Small: from the usual odometry
+    /// initial guesses Gauss-Newton steps are good, and a bad step only costs a retry with more damping.
     pub initial_lambda: f64,
     /// Threads for the factorisation; 1 runs sequentially.
     pub threads: usize,
@@ -42,10 +46,10 @@ impl Default for OptimizerOptions {
             method: Method::LevenbergMarquardt,
             error_model: ErrorModel::Geodesic,
             max_iterations: 100,
-            relative_decrease: 1e-6,
+            relative_decrease: 1e-5,
             absolute_cost: 1e-12,
             step_tolerance: 1e-10,
-            initial_lambda: 1e-5,
+            initial_lambda: 1e-8,
             threads: 1,
         }
     }
@@ -131,8 +135,15 @@ impl<const D: usize> Optimizer<D> {
         if let Some(w) = weights {
             assert_eq!(w.len(), graph.num_edges(), "one weight per edge");
         }
-        let fixed = graph.gauge_fixed();
-        let rebuilt = LinearSystem::update(&mut self.system, &graph.ends, fixed, graph.revision(), opts.threads)?;
+        // Edges with weight zero (rejected by a robust solve) leave the sparsity pattern: with many wrong long
+        // loop closures the fill-in they cause would dominate the cost of every factorisation.
+        let active: Vec<bool> = match weights {
+            Some(w) => w.iter().map(|&x| x > 0.0).collect(),
+            None => vec![true; graph.num_edges()],
+        };
+        let fixed = graph.gauge_fixed_over(Some(&active));
+        let rebuilt =
+            LinearSystem::update(&mut self.system, &graph.ends, active, fixed, graph.revision(), opts.threads)?;
         self.analyses += usize::from(rebuilt);
         let system = self.system.as_mut().expect("system was just built");
         let initial_cost = cost_at(graph, &graph.poses, opts.error_model, weights);
@@ -219,7 +230,7 @@ impl<const D: usize> Optimizer<D> {
                     continue;
                 } else {
                     let rho = actual / predicted;
-                    lambda *= (1.0f64 / 3.0).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                    lambda *= (0.1f64).max(1.0 - (2.0 * rho - 1.0).powi(3));
                     lambda = lambda.max(1e-12);
                     nu = 2.0;
                 }
@@ -269,13 +280,16 @@ fn assemble<P: GraphPose<D>, const D: usize>(
 ) {
     system.clear();
     for (k, edge) in graph.edges().iter().enumerate() {
+        if !system.is_active(k) {
+            continue;
+        }
         let (i, j) = graph.ends[k];
-        let (e, jac_i, jac_j) = P::linearize(model, &graph.z_inv[k], &graph.poses[i], &graph.poses[j]);
-        let omega_e = edge.information * e;
-        let s = e.dot(&omega_e);
+        let lin = P::linearize(model, &graph.z_inv[k], &graph.poses[i], &graph.poses[j]);
+        let omega_e = edge.information * lin.error;
+        let s = lin.error.dot(&omega_e);
         let w = edge_weight(edge.kernel.weight(s), weights, k);
         let w_h = w.max(HESSIAN_WEIGHT_FLOOR);
-        system.add_edge(k, &jac_i, &jac_j, &(omega_e * w), &(edge.information * w_h));
+        system.add_edge(k, &lin, &(omega_e * w), &(edge.information * w_h));
     }
 }
 

@@ -8,15 +8,16 @@
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::amd;
+use faer::sparse::linalg::{SupernodalThreshold, amd};
 use faer::sparse::linalg::cholesky::{
     CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
 };
-use faer::sparse::{SparseColMatRef, SymbolicSparseColMatRef};
+use faer::sparse::{SparseColMatRef, SymbolicSparseColMat, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Par, Side};
 use nalgebra::{SMatrix, SVector};
 
 use crate::GraphError;
+use crate::lie::Linearization;
 
 const NONE: usize = usize::MAX;
 
@@ -33,17 +34,20 @@ struct EdgeSlot {
 
 /// Sparsity pattern, normal-equation values and factorisation workspace for one graph structure.
 pub(crate) struct LinearSystem<const D: usize> {
-    /// Structure this system was built for: fixed flags and the sorted node-index pairs joined by edges.
+    /// Structure this system was built for: active edges, fixed flags and the sorted node-index pairs joined
+    /// by active edges.
+    active: Vec<bool>,
     fixed: Vec<bool>,
     pairs: Vec<(usize, usize)>,
     revision: u64,
     var_of_node: Vec<usize>,
     col_ptr: Vec<usize>,
-    row_idx: Vec<usize>,
-    /// Lower triangle of `J^T W J` and the damped copy handed to the factorisation.
+    /// Lower triangle of `J^T W J`: pattern (checked once) and values.
+    pattern: SymbolicSparseColMat<usize>,
     values: Vec<f64>,
-    damped: Vec<f64>,
     diag_slots: Vec<usize>,
+    /// Undamped diagonal, restored after each damped factorisation.
+    diagonal: Vec<f64>,
     edge_slots: Vec<EdgeSlot>,
     /// `J^T W e`, and the step (solved in place from `-gradient`).
     pub(crate) gradient: Vec<f64>,
@@ -60,10 +64,14 @@ fn parallelism(threads: usize) -> Par {
     if threads <= 1 { Par::Seq } else { Par::rayon(threads) }
 }
 
-/// Node-index pairs joined by an edge with both ends free, sorted and unique.
-fn free_pairs(ends: &[(usize, usize)], fixed: &[bool]) -> Vec<(usize, usize)> {
-    let mut pairs: Vec<(usize, usize)> =
-        ends.iter().filter(|(i, j)| !fixed[*i] && !fixed[*j]).map(|&(i, j)| (i.min(j), i.max(j))).collect();
+/// Node-index pairs joined by an active edge with both ends free, sorted and unique.
+fn free_pairs(ends: &[(usize, usize)], active: &[bool], fixed: &[bool]) -> Vec<(usize, usize)> {
+    let mut pairs: Vec<(usize, usize)> = ends
+        .iter()
+        .zip(active)
+        .filter(|&(&(i, j), &a)| a && !fixed[i] && !fixed[j])
+        .map(|(&(i, j), _)| (i.min(j), i.max(j)))
+        .collect();
     pairs.sort_unstable();
     pairs.dedup();
     pairs
@@ -90,15 +98,17 @@ fn transpose_pattern(n: usize, col_ptr: &[usize], row_idx: &[usize]) -> (Vec<usi
 }
 
 impl<const D: usize> LinearSystem<D> {
-    /// Builds the pattern and symbolic factorisation for a graph with the given edge ends and fixed nodes.
+    /// Builds the pattern and symbolic factorisation for a graph with the given edge ends, active edges (the
+    /// others contribute nothing) and fixed nodes.
     pub(crate) fn new(
         ends: &[(usize, usize)],
+        active: Vec<bool>,
         fixed: Vec<bool>,
         revision: u64,
         threads: usize,
     ) -> Result<Self, GraphError> {
         let n_nodes = fixed.len();
-        let pairs = free_pairs(ends, &fixed);
+        let pairs = free_pairs(ends, &active, &fixed);
         let free: Vec<usize> = (0..n_nodes).filter(|&i| !fixed[i]).collect();
         let n_vars = free.len();
         let mut natural = vec![NONE; n_nodes];
@@ -167,7 +177,12 @@ impl<const D: usize> LinearSystem<D> {
             pattern,
             Side::Upper,
             SymmetricOrdering::Identity,
-            CholeskySymbolicParams::default(),
+            CholeskySymbolicParams {
+                // Every column belongs to a dense D-column block, so supernodes exist even where faer's flop
+                // heuristic would pick the simplicial (column by column) factorisation, and they are faster.
+                supernodal_flop_ratio_threshold: SupernodalThreshold::FORCE_SUPERNODAL,
+                ..Default::default()
+            },
         )
         .map_err(|e| GraphError::LinearSolver(format!("symbolic factorisation failed: {e:?}")))?;
         let par = parallelism(threads);
@@ -178,16 +193,18 @@ impl<const D: usize> LinearSystem<D> {
         let mem = MemBuffer::try_new(req)
             .map_err(|_| GraphError::LinearSolver("out of memory for the factorisation".into()))?;
         let nnz = row_idx.len();
+        let pattern = SymbolicSparseColMat::new_checked(n, n, col_ptr.clone(), None, row_idx);
         let mut system = Self {
+            active,
             fixed,
             pairs,
             revision,
             var_of_node,
             col_ptr,
-            row_idx,
+            pattern,
             values: vec![0.0; nnz],
-            damped: vec![0.0; nnz],
             diag_slots,
+            diagonal: vec![0.0; n],
             edge_slots: Vec::new(),
             gradient: vec![0.0; n],
             step: vec![0.0; n],
@@ -204,7 +221,11 @@ impl<const D: usize> LinearSystem<D> {
     fn map_edges(&mut self, ends: &[(usize, usize)], below: &[Vec<usize>]) {
         self.edge_slots = ends
             .iter()
-            .map(|&(i, j)| {
+            .zip(&self.active)
+            .map(|(&(i, j), &active)| {
+                if !active {
+                    return EdgeSlot { var_i: NONE, var_j: NONE, off_pos: NONE };
+                }
                 let (var_i, var_j) = (self.var_of_node[i], self.var_of_node[j]);
                 let off_pos = if var_i == NONE || var_j == NONE {
                     NONE
@@ -231,28 +252,35 @@ impl<const D: usize> LinearSystem<D> {
     }
 
     /// Brings the system up to date with the graph. Keeps the symbolic factorisation when the fixed nodes and
-    /// the set of joined node pairs are unchanged (new edges parallel to old ones, kernel changes); returns
-    /// whether it had to redo the analysis.
+    /// the set of node pairs joined by active edges are unchanged (new edges parallel to old ones, kernel or
+    /// weight changes); returns whether it had to redo the analysis.
     pub(crate) fn update(
         this: &mut Option<Self>,
         ends: &[(usize, usize)],
+        active: Vec<bool>,
         fixed: Vec<bool>,
         revision: u64,
         threads: usize,
     ) -> Result<bool, GraphError> {
         if let Some(s) = this.as_mut() {
-            if s.revision == revision && s.edge_slots.len() == ends.len() {
+            if s.revision == revision && s.active == active && s.fixed == fixed {
                 return Ok(false);
             }
-            if s.fixed == fixed && s.pairs == free_pairs(ends, &fixed) {
+            if s.fixed == fixed && s.pairs == free_pairs(ends, &active, &fixed) {
+                s.active = active;
                 let below = s.below_lists();
                 s.map_edges(ends, &below);
                 s.revision = revision;
                 return Ok(false);
             }
         }
-        *this = Some(Self::new(ends, fixed, revision, threads)?);
+        *this = Some(Self::new(ends, active, fixed, revision, threads)?);
         Ok(true)
+    }
+
+    /// Whether an edge contributes to the system.
+    pub(crate) fn is_active(&self, edge: usize) -> bool {
+        self.active[edge]
     }
 
     pub(crate) fn n(&self) -> usize {
@@ -270,50 +298,49 @@ impl<const D: usize> LinearSystem<D> {
         self.gradient.fill(0.0);
     }
 
-    /// Adds one edge's weighted contribution: `J^T (w Omega) J` to the Hessian (with the Hessian weight
-    /// `w_hessian`) and `J^T (w Omega) e` to the gradient.
+    /// Adds one edge's contribution: `J^T Omega_h J` to the Hessian and `J^T Omega e_w` to the gradient, with
+    /// `J_i = -J_E Ad`, `J_j = J_E` (see [`Linearization`]), `omega_e = w Omega e` and `omega_h` the Hessian's
+    /// weighted information.
     pub(crate) fn add_edge(
         &mut self,
         edge: usize,
-        jac_i: &SMatrix<f64, D, D>,
-        jac_j: &SMatrix<f64, D, D>,
+        lin: &Linearization<D>,
         omega_e: &SVector<f64, D>,
-        omega: &SMatrix<f64, D, D>,
+        omega_h: &SMatrix<f64, D, D>,
     ) {
         let slot = self.edge_slots[edge];
-        let a_i = omega * jac_i;
-        let a_j = omega * jac_j;
-        if slot.var_i != NONE {
-            let g = jac_i.transpose() * omega_e;
-            self.add_gradient(slot.var_i, &g);
-            self.add_diagonal(slot.var_i, &(jac_i.transpose() * a_i));
-        }
+        let jt = lin.jac_e.transpose();
+        let adt = lin.adjoint.transpose();
+        // M = J_E^T Omega J_E is H_jj; N = Ad^T M gives H_ii = N Ad and H_ij = -N.
+        let m = jt * (omega_h * lin.jac_e);
+        let n = adt * m;
+        let b = jt * omega_e;
         if slot.var_j != NONE {
-            let g = jac_j.transpose() * omega_e;
-            self.add_gradient(slot.var_j, &g);
-            self.add_diagonal(slot.var_j, &(jac_j.transpose() * a_j));
+            self.add_gradient(slot.var_j, &b, 1.0);
+            self.add_diagonal(slot.var_j, &m);
+        }
+        if slot.var_i != NONE {
+            self.add_gradient(slot.var_i, &(adt * b), -1.0);
+            self.add_diagonal(slot.var_i, &(n * lin.adjoint));
         }
         if slot.off_pos != NONE {
             // Stored block: rows of the higher-ordered variable, columns of the lower one.
-            let (col_var, block) = if slot.var_i < slot.var_j {
-                (slot.var_i, jac_j.transpose() * a_i)
-            } else {
-                (slot.var_j, jac_i.transpose() * a_j)
-            };
+            let transposed = slot.var_i < slot.var_j;
+            let col_var = slot.var_i.min(slot.var_j);
             for k in 0..D {
                 let base = self.col_ptr[col_var * D + k] + (D - k) + slot.off_pos * D;
                 let dst = &mut self.values[base..base + D];
                 for r in 0..D {
-                    dst[r] += block[(r, k)];
+                    dst[r] -= if transposed { n[(k, r)] } else { n[(r, k)] };
                 }
             }
         }
     }
 
-    fn add_gradient(&mut self, var: usize, g: &SVector<f64, D>) {
+    fn add_gradient(&mut self, var: usize, g: &SVector<f64, D>, sign: f64) {
         let dst = &mut self.gradient[var * D..(var + 1) * D];
         for r in 0..D {
-            dst[r] += g[r];
+            dst[r] += sign * g[r];
         }
     }
 
@@ -331,34 +358,32 @@ impl<const D: usize> LinearSystem<D> {
     /// `-(H + damping)^-1 g` into `self.step`. Returns false when the matrix is not numerically positive
     /// definite (the caller raises the damping).
     pub(crate) fn solve(&mut self, lambda: f64) -> Result<bool, GraphError> {
-        self.damped.copy_from_slice(&self.values);
-        for (k, &s) in self.diag_slots.iter().enumerate() {
-            let d = lambda * self.values[s].clamp(1e-6, 1e32);
-            self.damping[k] = d;
-            self.damped[s] += d;
-        }
         let n = self.n();
         if n == 0 {
             return Ok(true);
         }
-        let matrix = SparseColMatRef::new(
-            SymbolicSparseColMatRef::new_checked(n, n, &self.col_ptr, None, &self.row_idx),
-            &self.damped,
-        );
-        let stack = MemStack::new(&mut self.mem);
-        let factor = match self.symbolic.factorize_numeric_llt(
+        for (k, &s) in self.diag_slots.iter().enumerate() {
+            let h = self.values[s];
+            self.diagonal[k] = h;
+            self.damping[k] = lambda * h.clamp(1e-6, 1e32);
+            self.values[s] = h + self.damping[k];
+        }
+        let matrix = SparseColMatRef::new(self.pattern.as_ref(), &self.values);
+        let factored = self.symbolic.factorize_numeric_llt(
             &mut self.l_values,
             matrix,
             Side::Lower,
             LltRegularization::default(),
             self.par,
-            stack,
+            MemStack::new(&mut self.mem),
             Default::default(),
-        ) {
-            Ok(f) => f,
-            // Not numerically positive definite (faer's only failure once the workspace exists).
-            Err(_) => return Ok(false),
-        };
+        );
+        for (k, &s) in self.diag_slots.iter().enumerate() {
+            self.values[s] = self.diagonal[k];
+        }
+        // An error means the matrix is not numerically positive definite (faer's only failure once the
+        // workspace exists): the caller raises the damping.
+        let Ok(factor) = factored else { return Ok(false) };
         let factor: LltRef<'_, usize, f64> = factor;
         for (s, g) in self.step.iter_mut().zip(&self.gradient) {
             *s = -g;

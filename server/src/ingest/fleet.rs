@@ -93,8 +93,9 @@ impl FleetView {
         if r.correction.as_ref().is_some_and(|c| c.graph_version > correction.graph_version) {
             return false;
         }
-        self.graph_version = self.graph_version.max(correction.graph_version);
+        let version = correction.graph_version;
         r.correction = Some(correction);
+        self.graph_version = self.graph_version.max(version);
         true
     }
 

@@ -70,9 +70,9 @@ impl DelayKernel {
     #[inline]
     pub fn add(&self, out: &mut [f64], delay: f64, gain: f64) {
         let taps = 2 * HALF_TAPS;
-        let i0 = delay.floor();
-        let pf = (delay - i0) * PHASES as f64;
-        let p = (pf.floor() as usize).min(PHASES - 1);
+        let i0 = crate::floor_i64(delay);
+        let pf = (delay - i0 as f64) * PHASES as f64;
+        let p = (pf as usize).min(PHASES - 1);
         let w = pf - p as f64;
         let (a, b) = (&self.table[p * taps..(p + 1) * taps], &self.table[(p + 1) * taps..(p + 2) * taps]);
         let start = i0 as isize - (HALF_TAPS as isize - 1);
@@ -474,10 +474,11 @@ mod tests {
         for &d in &[20.0, 20.25, 20.5, 20.999] {
             let mut out = vec![0.0; 64];
             k.add(&mut out, d, 1.0);
-            // The centroid of a symmetric kernel is the delay.
+            // The centroid of the kernel is the delay (to a few thousandths of a sample: the 32 taps are one
+            // off symmetric around integer delays, and the window's tail is not quite zero).
             let s: f64 = out.iter().sum();
             let c: f64 = out.iter().enumerate().map(|(i, v)| i as f64 * v).sum::<f64>() / s;
-            assert!((c - d).abs() < 1e-3, "centroid {c} for delay {d}");
+            assert!((c - d).abs() < 5e-3, "centroid {c} for delay {d}");
             assert!((s - 1.0).abs() < 1e-9);
         }
     }

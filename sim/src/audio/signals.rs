@@ -155,9 +155,13 @@ pub fn gate(intervals: &[[f64; 2]], t: f64) -> f64 {
     let ramp = 0.01;
     let mut g: f64 = 0.0;
     for iv in intervals {
-        let a = ((t - iv[0]) / ramp).clamp(0.0, 1.0);
-        let b = ((iv[1] - t) / ramp).clamp(0.0, 1.0);
-        let v = a.min(b);
+        if t <= iv[0] || t >= iv[1] {
+            continue;
+        }
+        let v = ((t - iv[0]) / ramp).min((iv[1] - t) / ramp);
+        if v >= 1.0 {
+            return 1.0;
+        }
         g = g.max(0.5 - 0.5 * (PI * v).cos());
     }
     g
@@ -271,7 +275,10 @@ fn motor(cfg: &SourceConfig, n: usize, fs: f64, r: &mut ChaCha8Rng, host: &Host)
         let t = i as f64 / fs;
         let s = (host.speed)(t).clamp(0.0, 1.0);
         let f = f_top * (0.2 + 0.8 * s) * wob[i];
-        phase = (phase + TAU * f / fs) % TAU;
+        phase += TAU * f / fs;
+        if phase >= TAU {
+            phase -= TAU;
+        }
         // sin(k phase) by the Chebyshev recurrence: one sin and cos per sample for all harmonics.
         let (sp, cp) = phase.sin_cos();
         let (mut s_prev, mut s_cur) = (0.0, sp);
@@ -302,7 +309,10 @@ fn fan(cfg: &SourceConfig, n: usize, fs: f64, r: &mut ChaCha8Rng) -> Vec<f64> {
     let mut phase = 0.0f64;
     (0..n)
         .map(|i| {
-            phase = (phase + TAU * fb * wob[i] / fs) % (TAU * 1000.0);
+            phase += TAU * fb * wob[i] / fs;
+            if phase >= TAU {
+                phase -= TAU;
+            }
             let h: f64 = amps.iter().enumerate().map(|(k, a)| a * ((k + 1) as f64 * phase).sin()).sum();
             0.5 * h / harm_rms + 0.866 * broadband[i]
         })

@@ -107,26 +107,52 @@ pub fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
 
-/// Shoebox room for the image-source method.
+/// Shoebox room for the image-source method, with one reflection coefficient for every wall.
 pub struct Room {
     pub size: [f64; 3],
     pub rt60: f64,
+    pub beta: f64,
+}
+
+/// RT60 from the T20 slope (-5 to -25 dB) of the Schroeder energy decay curve.
+pub fn t20_rt60(h: &[f64]) -> f64 {
+    let mut edc: Vec<f64> = h
+        .iter()
+        .rev()
+        .scan(0.0, |acc, v| {
+            *acc += v * v;
+            Some(*acc)
+        })
+        .collect();
+    edc.reverse();
+    let db = |i: usize| 10.0 * (edc[i] / edc[0]).log10();
+    let t5 = (0..edc.len()).find(|&i| db(i) <= -5.0).unwrap() as f64 / FS;
+    let t25 = (0..edc.len()).find(|&i| db(i) <= -25.0).unwrap() as f64 / FS;
+    3.0 * (t25 - t5)
 }
 
 impl Room {
-    /// Wall reflection coefficient from Sabine's formula (uniform absorption).
-    pub fn reflection(&self) -> f64 {
-        let [lx, ly, lz] = self.size;
-        let v = lx * ly * lz;
-        let s = 2.0 * (lx * ly + lx * lz + ly * lz);
-        let alpha = (0.161 * v / (s * self.rt60)).min(1.0);
-        (1.0 - alpha).sqrt()
+    /// A room whose image-source RIRs decay with the requested RT60: start from Sabine's absorption and correct
+    /// the reflection coefficient by the measured T20 (an image-source shoebox rings longer than Sabine predicts).
+    pub fn calibrated(size: [f64; 3], rt60: f64) -> Self {
+        let [lx, ly, lz] = size;
+        let (v, s) = (lx * ly * lz, 2.0 * (lx * ly + lx * lz + ly * lz));
+        let alpha = (0.161 * v / (s * rt60)).min(0.99);
+        let mut room = Room { size, rt60, beta: (1.0 - alpha).sqrt() };
+        let (src, mic) = ([0.3 * lx, 0.6 * ly, 0.45 * lz], [0.55 * lx, 0.35 * ly, 0.4 * lz]);
+        for _ in 0..3 {
+            let h = room.rirs(src, &[mic], (1.3 * rt60 * FS) as usize).remove(0);
+            let measured = t20_rt60(&h);
+            // Decay rate is proportional to -ln(beta).
+            room.beta = (room.beta.ln() * measured / rt60).exp();
+        }
+        room
     }
 
     /// Room impulse responses from `src` to each microphone at `mics` (room coordinates), `len` samples, by the
     /// image-source method (Allen & Berkley) with fractional-delay (Hann-windowed sinc) taps.
     pub fn rirs(&self, src: [f64; 3], mics: &[[f64; 3]], len: usize) -> Vec<Vec<f64>> {
-        let beta = self.reflection();
+        let beta = self.beta;
         let max_dist = len as f64 / FS * C;
         let l = self.size;
         let n_max: Vec<i64> = l.iter().map(|d| (max_dist / (2.0 * d)).ceil() as i64 + 1).collect();

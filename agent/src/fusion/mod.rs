@@ -1,0 +1,20 @@
+//! Audio-visual fusion: where the dynamic obstacles are in the image, and the masked odometry replay.
+//!
+//! - [`azimuth`]: SSL obstacle regions (azimuth intervals in the mic frame) to vertical image bands, through
+//!   the camera intrinsics and `T_cam_mic`, as the paper does; directions out of view mark the border.
+//! - [`peers`]: peer robots' body boxes, posed in the world, projected into the image (clipped at the near
+//!   plane): the prior that needs no sound.
+//! - [`mask`]: the union of both, dilated by a margin; depth is invalidated under it and no features are
+//!   extracted there.
+//! - [`replay`]: a dataset folder replayed in time order, audio fed to SSL on the images' clock, masks built per
+//!   frame and the RGB-D odometry run on the masked frames.
+
+pub mod azimuth;
+pub mod mask;
+pub mod peers;
+pub mod replay;
+
+pub use azimuth::{Band, Column, azimuth_to_column, region_to_band};
+pub use mask::Mask;
+pub use peers::{PeerBox, project_box};
+pub use replay::{MaskConfig, MaskMode, ReplayError, ReplayOptions, ReplayResult, VoConfig, replay};

@@ -1,0 +1,491 @@
+//! Offline replay of one robot's dataset folder through the masked RGB-D odometry.
+//!
+//! Frames are decoded in time order on a second thread (decoding a JPEG/PNG pair costs as much as tracking
+//! it) and handed over through a short queue. For each frame:
+//! 1. SSL, when the mode uses it, is fed the audio up to the frame's timestamp (audio and images share a
+//!    clock: `audio.txt` holds the time of the first sample), and the newest peaks with their obstacle
+//!    regions become vertical bands;
+//! 2. peers, when the mode uses them, are the other robots of the scenario's `fleet.toml` (the sibling
+//!    folders), posed from their ground truth at the frame's time, and projected as boxes from this
+//!    robot's own ground-truth camera pose: offline, ground truth stands in for the server's fleet state;
+//! 3. `oracle` takes the simulator's dynamic-object masks instead: an upper bound to compare with;
+//! 4. the union is dilated by the margin, the depth invalidated under it, and the odometry tracks the frame
+//!    with no features extracted under the mask.
+//!
+//! The output trajectory has `T_odom_cam` for every frame (the last known pose while lost).
+
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+use std::sync::mpsc;
+use std::time::Instant;
+
+use af_common::config::{Calibration, Footprint};
+use af_common::dataset::{Dataset, DatasetError, Fleet, FrameRange, OpenOptions, RgbdFrame};
+use af_common::se3;
+use af_common::tum::{Trajectory, TrajectoryError};
+use af_ssl::{Localizer, Peak, SslConfig, SslError};
+use af_vo::{KeyframeRecord, Pinhole, TrackState, Tracker, TrackerConfig, VoError};
+use image::GrayImage;
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+
+use super::azimuth::region_to_band;
+use super::mask::Mask;
+use super::peers::{PeerBox, project_box};
+
+/// Which obstacle prior masks the images.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum MaskMode {
+    #[default]
+    None,
+    Ssl,
+    Peers,
+    SslPeers,
+    Oracle,
+}
+
+impl MaskMode {
+    pub fn uses_ssl(self) -> bool {
+        matches!(self, Self::Ssl | Self::SslPeers)
+    }
+
+    pub fn uses_peers(self) -> bool {
+        matches!(self, Self::Peers | Self::SslPeers)
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Ssl => "ssl",
+            Self::Peers => "peers",
+            Self::SslPeers => "ssl+peers",
+            Self::Oracle => "oracle",
+        }
+    }
+}
+
+impl std::fmt::Display for MaskMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for MaskMode {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Self::None),
+            "ssl" => Ok(Self::Ssl),
+            "peers" => Ok(Self::Peers),
+            "ssl+peers" | "peers+ssl" => Ok(Self::SslPeers),
+            "oracle" => Ok(Self::Oracle),
+            _ => Err(format!("unknown mask mode {s:?} (expected none, ssl, peers, ssl+peers or oracle)")),
+        }
+    }
+}
+
+/// Mask construction settings (the `[masks]` table of `configs/vo.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MaskConfig {
+    /// Dilation of the union of all regions, pixels.
+    pub margin_px: usize,
+    /// Width of the strip marked at the image border for a source outside the view, pixels (before dilation).
+    pub border_px: i64,
+    /// Nearest distance assumed for a sound source, metres: the band's depth is the frame's median depth,
+    /// but not less than this.
+    pub min_source_distance: f64,
+}
+
+impl Default for MaskConfig {
+    fn default() -> Self {
+        Self { margin_px: 10, border_px: 4, min_source_distance: 1.0 }
+    }
+}
+
+/// The odometry configuration file (`configs/vo.toml`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct VoConfig {
+    pub tracker: TrackerConfig,
+    pub masks: MaskConfig,
+    pub ssl: SslConfig,
+}
+
+impl VoConfig {
+    pub fn load(path: &Path) -> Result<Self, ReplayError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ReplayError::Config { path: path.into(), message: e.to_string() })?;
+        let cfg: Self = toml::from_str(&text).map_err(|e| ReplayError::Config { path: path.into(), message: e.to_string() })?;
+        cfg.tracker.validate().map_err(|e| ReplayError::Config { path: path.into(), message: e.to_string() })?;
+        if !(cfg.masks.min_source_distance > 0.0) || cfg.masks.border_px < 1 {
+            return Err(ReplayError::Config {
+                path: path.into(),
+                message: "masks.min_source_distance must be positive and masks.border_px at least 1".into(),
+            });
+        }
+        Ok(cfg)
+    }
+}
+
+/// What to replay and how.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayOptions {
+    pub mode: MaskMode,
+    pub config: VoConfig,
+    /// Only these frames of the sequence.
+    pub frames: Option<FrameRange>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("odometry: {0}")]
+    Vo(#[from] VoError),
+    #[error("ssl: {0}")]
+    Ssl(#[from] SslError),
+    #[error("{}: {message}", path.display())]
+    Config { path: PathBuf, message: String },
+    /// The depth images do not look like metres after applying the calibration's depth scale.
+    #[error("{}: {message}", path.display())]
+    DepthScale { path: PathBuf, message: String },
+    /// The mask mode needs something the dataset does not have.
+    #[error("{}: {message}", dir.display())]
+    Mode { dir: PathBuf, message: String },
+    #[error("trajectory: {0}")]
+    Trajectory(#[from] TrajectoryError),
+}
+
+/// Per-frame outcome.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameRecord {
+    pub index: usize,
+    pub stamp: f64,
+    pub state: TrackState,
+    pub epoch: u32,
+    pub mask_fraction: f64,
+    pub n_features: usize,
+    pub n_inliers: usize,
+}
+
+#[derive(Debug, Clone)]
+pub struct ReplayResult {
+    /// `T_odom_cam` of every frame.
+    pub trajectory: Trajectory,
+    pub keyframes: Vec<KeyframeRecord>,
+    pub frames: Vec<FrameRecord>,
+    /// The dataset's ground truth at the replayed frames (empty without one).
+    pub ground_truth: Trajectory,
+    /// Time spent in feature extraction and tracking (the odometry's own cost), seconds.
+    pub track_seconds: f64,
+    /// Time spent building masks (SSL included), seconds.
+    pub mask_seconds: f64,
+    pub wall_seconds: f64,
+}
+
+impl ReplayResult {
+    /// Frames without a measured pose.
+    pub fn lost(&self) -> usize {
+        self.frames.iter().filter(|f| !f.state.is_tracked()).count()
+    }
+
+    /// Number of epochs (maps) used.
+    pub fn epochs(&self) -> u32 {
+        self.frames.last().map_or(0, |f| f.epoch + 1)
+    }
+
+    pub fn mask_mean(&self) -> f64 {
+        if self.frames.is_empty() { 0.0 } else { self.frames.iter().map(|f| f.mask_fraction).sum::<f64>() / self.frames.len() as f64 }
+    }
+
+    /// Tracking rate (feature extraction + tracking), frames per second.
+    pub fn fps(&self) -> f64 {
+        if self.track_seconds > 0.0 { self.frames.len() as f64 / self.track_seconds } else { 0.0 }
+    }
+
+    /// `vo frames=N keyframes=K fps=F lost=L epochs=E mask_mean=M`.
+    pub fn summary(&self) -> String {
+        format!(
+            "vo frames={} keyframes={} fps={:.1} lost={} epochs={} mask_mean={:.4}",
+            self.frames.len(),
+            self.keyframes.len(),
+            self.fps(),
+            self.lost(),
+            self.epochs(),
+            self.mask_mean()
+        )
+    }
+}
+
+/// Grey value of an RGB pixel (ITU-R BT.601 luma, as OpenCV's RGB2GRAY).
+pub fn gray_from_rgb(rgb: &[u8]) -> Vec<u8> {
+    rgb.chunks_exact(3)
+        .map(|p| ((77 * p[0] as u32 + 150 * p[1] as u32 + 29 * p[2] as u32 + 128) >> 8) as u8)
+        .collect()
+}
+
+/// Replays the dataset in `dir`.
+pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayError> {
+    let mode = opts.mode;
+    let cfg = &opts.config;
+    let dataset = Dataset::open_with(dir, &OpenOptions { frames: opts.frames, ..OpenOptions::default() })?;
+    let cal = dataset.calibration().clone();
+    let cam = Pinhole::from_intrinsics(&cal.camera);
+    let mode_err = |message: String| ReplayError::Mode { dir: dir.to_path_buf(), message };
+
+    let mut ssl = if mode.uses_ssl() { Some(SslStream::open(&dataset, &cal, &cfg.ssl).map_err(|e| match e {
+        SslOpenError::Missing(m) => mode_err(m),
+        SslOpenError::Ssl(e) => ReplayError::Ssl(e),
+    })?) } else { None };
+    let peers = if mode.uses_peers() { peer_tracks(dir, &dataset)? } else { Vec::new() };
+    if mode.uses_peers() && !dataset.has_ground_truth() {
+        return Err(mode_err("--mask peers needs groundtruth.txt: offline, the robot's own camera pose comes from it".into()));
+    }
+    if mode == MaskMode::Oracle && dataset.frames().iter().all(|f| f.mask_path.is_none()) {
+        return Err(mode_err("--mask oracle needs the simulator's masks (masks.txt and masks/)".into()));
+    }
+
+    let mut tracker = Tracker::new(cfg.tracker.clone(), cam, cal.depth.min, cal.depth.max)?;
+    let mut trajectory = Trajectory::new();
+    let mut records = Vec::with_capacity(dataset.len());
+    let mut mask = Mask::new(cam.width, cam.height);
+    let mut part = Mask::new(cam.width, cam.height);
+    let (mut track_s, mut mask_s) = (0.0, 0.0);
+    let wall = Instant::now();
+    let want_oracle = mode == MaskMode::Oracle;
+
+    let outcome: Result<(), ReplayError> = std::thread::scope(|scope| {
+        let (tx, rx) = mpsc::sync_channel::<Result<(RgbdFrame, Option<GrayImage>), DatasetError>>(4);
+        let ds = &dataset;
+        scope.spawn(move || {
+            for i in 0..ds.len() {
+                let item = ds.frame(i).and_then(|f| if want_oracle { ds.mask(i).map(|m| (f, m)) } else { Ok((f, None)) });
+                let stop = item.is_err();
+                if tx.send(item).is_err() || stop {
+                    break;
+                }
+            }
+        });
+        for (i, item) in rx.iter().enumerate() {
+            let (mut frame, oracle) = item?;
+            if i < 10 {
+                check_depth_scale(&frame, &cal, &dataset.frames()[i].depth_path)?;
+            }
+            let t0 = Instant::now();
+            let gray = gray_from_rgb(frame.rgb.as_raw());
+            let use_mask = mode != MaskMode::None;
+            if use_mask {
+                mask.clear();
+                if let Some(s) = ssl.as_mut() {
+                    let t_cam_mic = s.t_cam_mic;
+                    let peaks = s.advance_to(frame.stamp)?;
+                    if !peaks.is_empty() {
+                        let depth = source_depth(&frame.depth.data, cfg.masks.min_source_distance);
+                        for p in peaks {
+                            let b = region_to_band(p.left_deg, p.azimuth_deg, p.right_deg, depth, &cam, &t_cam_mic, cfg.masks.border_px);
+                            mask.fill_columns(b.u0, b.u1);
+                        }
+                    }
+                }
+                if !peers.is_empty() {
+                    let own = frame.t_world_cam.ok_or_else(|| {
+                        mode_err(format!("frame {} has no ground-truth pose for the peer masks", frame.index))
+                    })?;
+                    for p in &peers {
+                        if let Some(t_world_cam) = pose_at(&p.ground_truth, frame.stamp, 0.1) {
+                            let b = PeerBox { t_world_base: t_world_cam * p.t_base_cam.inverse(), footprint: p.footprint };
+                            if let Some(poly) = project_box(&cam, &own, &b) {
+                                part.clear();
+                                part.fill_convex_polygon(&poly);
+                                mask.union(&part);
+                            }
+                        }
+                    }
+                }
+                if let Some(m) = &oracle {
+                    let om = Mask::from_bytes(cam.width, cam.height, m.as_raw()).ok_or_else(|| {
+                        mode_err(format!("mask of frame {} is not {}x{}", frame.index, cam.width, cam.height))
+                    })?;
+                    mask.union(&om);
+                }
+                mask.dilate(cfg.masks.margin_px);
+                mask.invalidate_depth(&mut frame.depth);
+            }
+            let t1 = Instant::now();
+            let r = tracker.track(frame.index, frame.stamp, &gray, &frame.depth, use_mask.then(|| mask.as_bytes()))?;
+            let t2 = Instant::now();
+            mask_s += (t1 - t0).as_secs_f64();
+            track_s += (t2 - t1).as_secs_f64();
+            trajectory.push(frame.stamp, r.t_odom_cam)?;
+            records.push(FrameRecord {
+                index: frame.index,
+                stamp: frame.stamp,
+                state: r.state,
+                epoch: r.epoch,
+                mask_fraction: if use_mask { mask.fraction() } else { 0.0 },
+                n_features: r.n_features,
+                n_inliers: r.n_inliers,
+            });
+        }
+        Ok(())
+    });
+    outcome?;
+    Ok(ReplayResult {
+        trajectory,
+        keyframes: tracker.keyframes().to_vec(),
+        frames: records,
+        ground_truth: dataset.ground_truth(),
+        track_seconds: track_s,
+        mask_seconds: mask_s,
+        wall_seconds: wall.elapsed().as_secs_f64(),
+    })
+}
+
+/// Rejects depth that does not look like metres: most valid pixels must fall inside the sensor's range.
+/// A wrong `depth.scale` (TUM's 5000 for millimetre data, or 1) puts nearly all of them outside.
+fn check_depth_scale(frame: &RgbdFrame, cal: &Calibration, path: &Path) -> Result<(), ReplayError> {
+    let d = &frame.depth.data;
+    let valid: Vec<f32> = d.iter().step_by(7).copied().filter(|&z| z > 0.0).collect();
+    if valid.len() * 10 < d.len() / 7 {
+        return Ok(());
+    }
+    let (lo, hi) = (cal.depth.min as f32, cal.depth.max as f32);
+    let inside = valid.iter().filter(|&&z| z >= lo && z <= hi).count();
+    if inside * 2 >= valid.len() {
+        return Ok(());
+    }
+    let mut v = valid;
+    let mid = v.len() / 2;
+    let median = *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1;
+    Err(ReplayError::DepthScale {
+        path: path.to_path_buf(),
+        message: format!(
+            "depth looks wrongly scaled: with depth.scale = {} the median depth is {median:.3} m and only {:.0} % of \
+             valid pixels lie within the sensor range [{lo}, {hi}] m; check depth.scale in calibration.toml \
+             (1000 for millimetres, 5000 for TUM)",
+            cal.depth.scale,
+            100.0 * inside as f64 / v.len() as f64
+        ),
+    })
+}
+
+/// Depth used to place a sound source's image line: the frame's median valid depth, at least `min`.
+fn source_depth(depth: &[f32], min: f64) -> f64 {
+    let mut v: Vec<f32> = depth.iter().step_by(13).copied().filter(|&z| z > 0.0).collect();
+    if v.is_empty() {
+        return min.max(2.0);
+    }
+    let mid = v.len() / 2;
+    let m = *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1 as f64;
+    m.max(min)
+}
+
+/// Pose of a trajectory at time `t`: interpolated between the bracketing samples if they are at most
+/// `max_gap` seconds apart, else the nearest sample within `max_gap`.
+fn pose_at(traj: &Trajectory, t: f64, max_gap: f64) -> Option<Isometry3<f64>> {
+    let (s, p) = (traj.stamps(), traj.poses());
+    let k = s.partition_point(|&x| x < t);
+    if k < s.len() && s[k] == t {
+        return Some(p[k]);
+    }
+    if k > 0 && k < s.len() && s[k] - s[k - 1] <= max_gap {
+        return Some(se3::interpolate(&p[k - 1], &p[k], (t - s[k - 1]) / (s[k] - s[k - 1])));
+    }
+    [k.checked_sub(1), (k < s.len()).then_some(k)]
+        .into_iter()
+        .flatten()
+        .filter(|&i| (s[i] - t).abs() <= max_gap)
+        .min_by(|&a, &b| (s[a] - t).abs().total_cmp(&(s[b] - t).abs()))
+        .map(|i| p[i])
+}
+
+/// Another robot of the fleet, as the peer masks need it.
+struct PeerTrack {
+    footprint: Footprint,
+    t_base_cam: Isometry3<f64>,
+    ground_truth: Trajectory,
+}
+
+/// The other robots listed in the `fleet.toml` of the dataset's parent folder.
+fn peer_tracks(dir: &Path, own: &Dataset) -> Result<Vec<PeerTrack>, ReplayError> {
+    let root = dir.canonicalize().ok().and_then(|d| d.parent().map(Path::to_path_buf)).ok_or_else(|| ReplayError::Mode {
+        dir: dir.to_path_buf(),
+        message: "--mask peers needs the scenario's fleet.toml in the parent folder".into(),
+    })?;
+    let fleet_file = root.join(af_common::dataset::FLEET_FILE);
+    if !fleet_file.is_file() {
+        return Err(ReplayError::Mode {
+            dir: dir.to_path_buf(),
+            message: format!("--mask peers needs {} (the robots of the scenario)", fleet_file.display()),
+        });
+    }
+    let fleet = Fleet::open(&fleet_file)?;
+    let own_id = own.robot_id();
+    if !fleet.robots.iter().any(|m| m.robot.id == own_id) {
+        return Err(ReplayError::Mode {
+            dir: dir.to_path_buf(),
+            message: format!("robot {own_id:?} is not listed in {}", fleet_file.display()),
+        });
+    }
+    Ok(fleet
+        .robots
+        .iter()
+        .filter(|m| m.robot.id != own_id)
+        .map(|m| PeerTrack {
+            footprint: m.robot.footprint,
+            t_base_cam: m.dataset.calibration().robot.t_base_cam.to_isometry(),
+            ground_truth: m.dataset.ground_truth(),
+        })
+        .collect())
+}
+
+enum SslOpenError {
+    Missing(String),
+    Ssl(SslError),
+}
+
+impl From<SslError> for SslOpenError {
+    fn from(e: SslError) -> Self {
+        Self::Ssl(e)
+    }
+}
+
+/// The robot's audio streamed through the localiser alongside the images.
+struct SslStream {
+    localizer: Localizer,
+    audio: af_ssl::Audio,
+    /// Next sample to feed.
+    next: usize,
+    start: f64,
+    peaks: Vec<Peak>,
+    t_cam_mic: Isometry3<f64>,
+}
+
+impl SslStream {
+    fn open(dataset: &Dataset, cal: &Calibration, ssl_cfg: &SslConfig) -> Result<Self, SslOpenError> {
+        let track = dataset.audio().ok_or_else(|| SslOpenError::Missing("--mask ssl needs audio.wav and audio.txt (this dataset has no audio: use --mask none)".into()))?;
+        let mics = cal.microphones.as_ref().ok_or_else(|| SslOpenError::Missing("--mask ssl needs [microphones] in calibration.toml".into()))?;
+        let t_cam_mic = cal.t_cam_mic.as_ref().ok_or_else(|| SslOpenError::Missing("--mask ssl needs T_cam_mic in calibration.toml".into()))?.to_isometry();
+        let geometry = af_ssl::ArrayGeometry::new(mics.positions_in_channel_order())?;
+        let audio = af_ssl::Audio::read_wav(&track.path)?.resampled(ssl_cfg.sample_rate_hz)?;
+        let localizer = Localizer::new(geometry, ssl_cfg.clone())?.with_start_time(track.start);
+        Ok(Self { localizer, audio, next: 0, start: track.start, peaks: Vec::new(), t_cam_mic })
+    }
+
+    /// Feeds the audio up to time `t` and returns the newest peaks.
+    fn advance_to(&mut self, t: f64) -> Result<&[Peak], SslError> {
+        let fs = self.audio.sample_rate_hz as f64;
+        let end = (((t - self.start) * fs).floor().max(0.0) as usize).min(self.audio.frames());
+        if end > self.next {
+            let slices: Vec<&[f64]> = self.audio.channels.iter().map(|c| &c[self.next..end]).collect();
+            let peaks = &mut self.peaks;
+            self.localizer.push_planar(&slices, |f| {
+                peaks.clear();
+                peaks.extend_from_slice(f.peaks());
+            })?;
+            self.next = end;
+        }
+        Ok(&self.peaks)
+    }
+}

@@ -1,0 +1,234 @@
+//! `af-agent vo` (offline masked RGB-D odometry on a dataset folder) and `af-agent vo-bench`.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use af_agent::fusion::replay::{MaskMode, ReplayOptions, VoConfig, gray_from_rgb, replay};
+use af_common::dataset::{Dataset, FrameRange, OpenOptions};
+use af_common::metrics::{EvalOptions, ate};
+use af_common::tum::{self, Trajectory};
+use af_vo::orb::{OrbConfig, OrbExtractor, PlainOrb};
+use af_vo::synthetic::{Scene, kinect_camera, room_path};
+use af_vo::{DepthImage, Pinhole, Tracker};
+use anyhow::{Context, Result, bail};
+
+const DEFAULT_CONFIG: &str = "configs/vo.toml";
+
+#[derive(clap::Args)]
+pub struct VoArgs {
+    /// Dataset folder: the AcousticFusion layout (calibration.toml, rgb.txt, depth.txt, ...) or 7-Scenes.
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Output trajectory, TUM format: T_odom_cam for every frame.
+    #[arg(long)]
+    out: PathBuf,
+    /// Obstacle mask: none, ssl, peers, ssl+peers, oracle.
+    #[arg(long, default_value = "none")]
+    mask: MaskMode,
+    /// Keyframe poses (TUM, T_odom_cam at creation; a comment line starts each epoch).
+    #[arg(long)]
+    keyframes: Option<PathBuf>,
+    /// Odometry configuration. When the default file is absent the built-in values (identical) are used.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Only these frames, `A-B` inclusive or `A-`.
+    #[arg(long)]
+    frames: Option<FrameRange>,
+}
+
+#[derive(clap::Args)]
+pub struct VoBenchArgs {
+    /// Dataset to take the frames from; without it a textured room is rendered.
+    #[arg(long)]
+    dataset: Option<PathBuf>,
+    /// Number of frames.
+    #[arg(long, default_value_t = 300)]
+    frames: usize,
+    /// Features per frame.
+    #[arg(long, default_value_t = 1000)]
+    features: usize,
+    /// Run the SSL pipeline on a second thread meanwhile (the agent's real load).
+    #[arg(long)]
+    with_ssl: bool,
+}
+
+fn load_config(path: Option<&Path>) -> Result<VoConfig> {
+    match path {
+        Some(p) => Ok(VoConfig::load(p)?),
+        None if Path::new(DEFAULT_CONFIG).exists() => Ok(VoConfig::load(Path::new(DEFAULT_CONFIG))?),
+        None => Ok(VoConfig::default()),
+    }
+}
+
+pub fn run(args: &VoArgs) -> Result<()> {
+    let config = load_config(args.config.as_deref())?;
+    let opts = ReplayOptions { mode: args.mask, config, frames: args.frames };
+    let r = replay(&args.dataset, &opts).with_context(|| format!("replaying {}", args.dataset.display()))?;
+    tum::write_tum(&args.out, &r.trajectory).with_context(|| format!("writing {}", args.out.display()))?;
+    if let Some(path) = &args.keyframes {
+        let mut w = BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?);
+        writeln!(w, "# keyframes: timestamp tx ty tz qx qy qz qw (T_odom_cam of the epoch's odom frame)")?;
+        let mut epoch = None;
+        for k in &r.keyframes {
+            if epoch != Some(k.epoch) {
+                writeln!(w, "# epoch {}", k.epoch)?;
+                epoch = Some(k.epoch);
+            }
+            let mut one = Trajectory::new();
+            one.push(k.stamp, k.t_odom_cam)?;
+            w.write_all(tum::format_tum(&one).as_bytes())?;
+        }
+        w.flush()?;
+    }
+    println!("{}", r.summary());
+    if !r.ground_truth.is_empty() {
+        let e = ate(&r.ground_truth, &r.trajectory, &EvalOptions::default())?;
+        println!(
+            "vo ate_rmse={:.4} ate_max={:.4} pairs={} (se3 alignment, against {}; odometry epochs are not linked)",
+            e.stats.rmse,
+            e.stats.max,
+            e.stats.pairs,
+            if r.epochs() > 1 { "ground truth, all epochs" } else { "ground truth" }
+        );
+    }
+    eprintln!(
+        "vo: mask {} | tracking {:.1} ms/frame, masks {:.1} ms/frame, wall {:.1} s",
+        args.mask,
+        1e3 * r.track_seconds / r.frames.len().max(1) as f64,
+        1e3 * r.mask_seconds / r.frames.len().max(1) as f64,
+        r.wall_seconds
+    );
+    Ok(())
+}
+
+struct BenchFrame {
+    gray: Vec<u8>,
+    depth: DepthImage,
+    stamp: f64,
+}
+
+fn bench_frames(args: &VoBenchArgs) -> Result<(Pinhole, f64, f64, Vec<BenchFrame>, String)> {
+    if args.frames == 0 {
+        bail!("--frames must be positive");
+    }
+    match &args.dataset {
+        Some(dir) => {
+            let ds = Dataset::open_with(dir, &OpenOptions::default())?;
+            let cal = ds.calibration();
+            let cam = Pinhole::from_intrinsics(&cal.camera);
+            let n = args.frames.min(ds.len());
+            let mut out = Vec::with_capacity(n);
+            for i in 0..n {
+                let f = ds.frame(i)?;
+                out.push(BenchFrame { gray: gray_from_rgb(f.rgb.as_raw()), depth: f.depth, stamp: f.stamp });
+            }
+            Ok((cam, cal.depth.min, cal.depth.max, out, dir.display().to_string()))
+        }
+        None => {
+            let cam = kinect_camera();
+            let scene = Scene::room(7);
+            let frames = room_path(args.frames)
+                .iter()
+                .enumerate()
+                .map(|(i, t)| {
+                    let (gray, depth) = scene.render(&cam, t);
+                    BenchFrame { gray, depth, stamp: i as f64 / 30.0 }
+                })
+                .collect();
+            Ok((cam, 0.3, 8.0, frames, "synthetic room".into()))
+        }
+    }
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+pub fn bench(args: &VoBenchArgs) -> Result<()> {
+    let config = load_config(None)?;
+    let (cam, dmin, dmax, frames, source) = bench_frames(args)?;
+    let mut tracker_cfg = config.tracker.clone();
+    tracker_cfg.orb.n_features = args.features;
+    let n = frames.len();
+
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let ssl_thread = args.with_ssl.then(|| {
+        let stop = stop.clone();
+        std::thread::spawn(move || -> Result<(f64, f64)> {
+            let geometry = af_ssl::bench::bench_geometry();
+            let cfg = af_ssl::SslConfig::default();
+            let signal = af_ssl::bench::bench_signal(&geometry, &cfg, 2.0);
+            let (mut audio, mut wall) = (0.0, 0.0);
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let r = af_ssl::bench::run(&geometry, &cfg, &signal)?;
+                audio += r.audio_s;
+                wall += r.wall_s;
+            }
+            Ok((audio, wall))
+        })
+    });
+
+    // Baseline in the same run: OpenCV's own ORB with the same feature count.
+    let mut plain = PlainOrb::new(args.features, cam.width, cam.height)?;
+    let t = Instant::now();
+    let mut plain_n = 0;
+    for f in &frames {
+        plain_n += plain.detect_and_compute(&f.gray)?;
+    }
+    let plain_ms = 1e3 * t.elapsed().as_secs_f64() / n as f64;
+
+    let mut ex = OrbExtractor::new(OrbConfig { n_features: args.features, ..tracker_cfg.orb.clone() }, cam.width, cam.height)?;
+    let t = Instant::now();
+    let mut ours_n = 0;
+    for f in &frames {
+        ours_n += ex.extract(&f.gray, None)?.keypoints.len();
+    }
+    let extract_ms = 1e3 * t.elapsed().as_secs_f64() / n as f64;
+
+    let mut tracker = Tracker::new(tracker_cfg, cam, dmin, dmax)?;
+    let mut per_frame = Vec::with_capacity(n);
+    let mut lost = 0;
+    let t_all = Instant::now();
+    for (i, f) in frames.iter().enumerate() {
+        let t = Instant::now();
+        let r = tracker.track(i, f.stamp, &f.gray, &f.depth, None)?;
+        per_frame.push(1e3 * t.elapsed().as_secs_f64());
+        lost += !r.state.is_tracked() as usize;
+    }
+    let total = t_all.elapsed().as_secs_f64();
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let ssl = match ssl_thread {
+        Some(h) => match h.join() {
+            Ok(r) => {
+                let (audio, wall) = r?;
+                format!("on rtf={:.2}", if wall > 0.0 { audio / wall } else { 0.0 })
+            }
+            Err(_) => bail!("the SSL thread panicked"),
+        },
+        None => "off".into(),
+    };
+    per_frame.sort_by(f64::total_cmp);
+    let mean = per_frame.iter().sum::<f64>() / n as f64;
+    println!(
+        "vo-bench source=\"{source}\" frames={n} size={}x{} features={} track_fps={:.1} track_ms_mean={:.2} track_ms_p50={:.2} \
+         track_ms_p95={:.2} extract_ms={:.2} opencv_orb_ms={:.2} extract_vs_opencv_orb={:.2} track_vs_opencv_orb={:.2} lost={lost} ssl_thread={ssl}",
+        cam.width,
+        cam.height,
+        args.features,
+        n as f64 / total,
+        mean,
+        percentile(&per_frame, 0.5),
+        percentile(&per_frame, 0.95),
+        extract_ms,
+        plain_ms,
+        extract_ms / plain_ms,
+        mean / plain_ms,
+    );
+    eprintln!("vo-bench: features per frame: ours {:.0}, opencv {:.0}", ours_n as f64 / n as f64, plain_n as f64 / n as f64);
+    Ok(())
+}
