@@ -10,8 +10,6 @@ SHELL := /bin/bash
 AF_DATA ?= $(abspath $(CURDIR)/../shared/data)
 export AF_DATA
 CARGO ?= cargo
-# Where the demo writes its generated datasets and results.
-OUT ?= $(CURDIR)/out
 
 SYSTEM_PACKAGES := pkg-config clang libclang-dev libopencv-dev
 
@@ -28,7 +26,7 @@ deps:
 
 demo: deps
 	$(CARGO) build --release --workspace --bins
-	OUT="$(OUT)" CARGO="$(CARGO)" bash docker/demo.sh
+	bash docker/demo.sh
 
 test: deps
 	$(CARGO) test --workspace --release
