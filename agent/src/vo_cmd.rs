@@ -15,6 +15,7 @@ use af_vo::{DepthImage, Pinhole, Tracker};
 use anyhow::{Context, Result, bail};
 
 const DEFAULT_CONFIG: &str = "configs/vo.toml";
+const DEFAULT_SSL: &str = "configs/ssl.toml";
 
 #[derive(clap::Args)]
 pub struct VoArgs {
@@ -33,6 +34,10 @@ pub struct VoArgs {
     /// Odometry configuration. When the default file is absent the built-in values (identical) are used.
     #[arg(long)]
     config: Option<PathBuf>,
+    /// SSL constants for the `ssl` modes. When the default file is absent the built-in reference values
+    /// (identical) are used.
+    #[arg(long)]
+    ssl_config: Option<PathBuf>,
     /// Only these frames, `A-B` inclusive or `A-`.
     #[arg(long)]
     frames: Option<FrameRange>,
@@ -64,7 +69,12 @@ fn load_config(path: Option<&Path>) -> Result<VoConfig> {
 
 pub fn run(args: &VoArgs) -> Result<()> {
     let config = load_config(args.config.as_deref())?;
-    let opts = ReplayOptions { mode: args.mask, config, frames: args.frames };
+    let ssl = match &args.ssl_config {
+        Some(p) => af_ssl::SslConfig::load(p)?,
+        None if Path::new(DEFAULT_SSL).exists() => af_ssl::SslConfig::load(Path::new(DEFAULT_SSL))?,
+        None => af_ssl::SslConfig::default(),
+    };
+    let opts = ReplayOptions { mode: args.mask, config, ssl, frames: args.frames };
     let r = replay(&args.dataset, &opts).with_context(|| format!("replaying {}", args.dataset.display()))?;
     tum::write_tum(&args.out, &r.trajectory).with_context(|| format!("writing {}", args.out.display()))?;
     if let Some(path) = &args.keyframes {
@@ -174,26 +184,31 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
     });
 
     // Baseline in the same run: OpenCV's own ORB with the same feature count.
+    // Wall time and this thread's CPU time: on a shared machine the CPU time is the cost of the code, the
+    // wall time adds whatever the other processes take.
+    let cpu = af_ssl::bench::thread_cpu_s;
     let mut plain = PlainOrb::new(args.features, cam.width, cam.height)?;
-    let t = Instant::now();
+    let (t, c) = (Instant::now(), cpu());
     let mut plain_n = 0;
     for f in &frames {
         plain_n += plain.detect_and_compute(&f.gray)?;
     }
     let plain_ms = 1e3 * t.elapsed().as_secs_f64() / n as f64;
+    let plain_cpu_ms = cpu().zip(c).map(|(b, a)| 1e3 * (b - a) / n as f64);
 
     let mut ex = OrbExtractor::new(OrbConfig { n_features: args.features, ..tracker_cfg.orb.clone() }, cam.width, cam.height)?;
-    let t = Instant::now();
+    let (t, c) = (Instant::now(), cpu());
     let mut ours_n = 0;
     for f in &frames {
         ours_n += ex.extract(&f.gray, None)?.keypoints.len();
     }
     let extract_ms = 1e3 * t.elapsed().as_secs_f64() / n as f64;
+    let extract_cpu_ms = cpu().zip(c).map(|(b, a)| 1e3 * (b - a) / n as f64);
 
     let mut tracker = Tracker::new(tracker_cfg, cam, dmin, dmax)?;
     let mut per_frame = Vec::with_capacity(n);
     let mut lost = 0;
-    let t_all = Instant::now();
+    let (t_all, c_all) = (Instant::now(), cpu());
     for (i, f) in frames.iter().enumerate() {
         let t = Instant::now();
         let r = tracker.track(i, f.stamp, &f.gray, &f.depth, None)?;
@@ -201,6 +216,7 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
         lost += !r.state.is_tracked() as usize;
     }
     let total = t_all.elapsed().as_secs_f64();
+    let track_cpu_ms = cpu().zip(c_all).map(|(b, a)| 1e3 * (b - a) / n as f64);
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let ssl = match ssl_thread {
         Some(h) => match h.join() {
@@ -214,18 +230,25 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
     };
     per_frame.sort_by(f64::total_cmp);
     let mean = per_frame.iter().sum::<f64>() / n as f64;
+    let fmt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2}"));
+    let cpu_fps = track_cpu_ms.filter(|&m| m > 0.0).map(|m| 1e3 / m);
     println!(
-        "vo-bench source=\"{source}\" frames={n} size={}x{} features={} track_fps={:.1} track_ms_mean={:.2} track_ms_p50={:.2} \
-         track_ms_p95={:.2} extract_ms={:.2} opencv_orb_ms={:.2} extract_vs_opencv_orb={:.2} track_vs_opencv_orb={:.2} lost={lost} ssl_thread={ssl}",
+        "vo-bench source=\"{source}\" frames={n} size={}x{} features={} track_fps={:.1} track_fps_cpu={} track_ms_mean={:.2} \
+         track_ms_p50={:.2} track_ms_p95={:.2} track_cpu_ms={} extract_ms={:.2} extract_cpu_ms={} opencv_orb_ms={:.2} \
+         opencv_orb_cpu_ms={} extract_vs_opencv_orb={:.2} track_vs_opencv_orb={:.2} lost={lost} ssl_thread={ssl}",
         cam.width,
         cam.height,
         args.features,
         n as f64 / total,
+        fmt(cpu_fps),
         mean,
         percentile(&per_frame, 0.5),
         percentile(&per_frame, 0.95),
+        fmt(track_cpu_ms),
         extract_ms,
+        fmt(extract_cpu_ms),
         plain_ms,
+        fmt(plain_cpu_ms),
         extract_ms / plain_ms,
         mean / plain_ms,
     );

@@ -30,10 +30,11 @@ impl ZenohMode {
 
 /// How hard an SQLite commit waits for the disk (`synchronous` in WAL mode): the server's store and the
 /// agents' outboxes. Written `"full"` or `"normal"` in TOML.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Durability {
     /// fsync at every commit: what was committed survives a power cut.
+    #[default]
     Full,
     /// fsync at checkpoints only: survives a killed process, may lose the last commits on a power cut.
     Normal,
@@ -46,12 +47,6 @@ impl Durability {
             Durability::Full => "FULL",
             Durability::Normal => "NORMAL",
         }
-    }
-}
-
-impl Default for Durability {
-    fn default() -> Self {
-        Durability::Full
     }
 }
 
@@ -102,9 +97,11 @@ impl ZenohConfig {
         for (key, list) in [("zenoh.listen", &self.listen), ("zenoh.connect", &self.connect)] {
             for e in list {
                 // Only the TCP transport is compiled in; anything else would fail later with a vaguer error.
-                let ok = e.strip_prefix("tcp/").is_some_and(|addr| addr.rsplit_once(':').is_some_and(|(h, p)| {
-                    !h.is_empty() && p.split(['?', '#']).next().is_some_and(|p| p.parse::<u16>().is_ok())
-                }));
+                let ok = e.strip_prefix("tcp/").is_some_and(|addr| {
+                    addr.rsplit_once(':').is_some_and(|(h, p)| {
+                        !h.is_empty() && p.split(['?', '#']).next().is_some_and(|p| p.parse::<u16>().is_ok())
+                    })
+                });
                 if !ok {
                     return Err((key.into(), format!("{e:?} is not a tcp/<host>:<port> endpoint")));
                 }

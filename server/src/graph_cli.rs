@@ -5,7 +5,8 @@ use std::time::Instant;
 
 use af_graph::load::{AnyGraph, LoadedGraph, load};
 use af_graph::{
-    ErrorModel, GncOptions, GraphPose, Kernel, Method, Optimizer, OptimizerOptions, PoseGraph, kernel::chi2_quantile,
+    ErrorModel, GncOptions, GraphPose, Kernel, Method, Optimizer, OptimizerOptions, PoseGraph,
+    kernel::chi2_quantile,
 };
 use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
@@ -77,7 +78,8 @@ pub fn run(command: GraphCommand) -> anyhow::Result<()> {
 }
 
 fn optimize(args: &OptimizeArgs) -> anyhow::Result<()> {
-    let mut loaded = load(&args.input).with_context(|| format!("cannot load {}", args.input.display()))?;
+    let mut loaded =
+        load(&args.input).with_context(|| format!("cannot load {}", args.input.display()))?;
     let options = OptimizerOptions {
         method: match args.method {
             MethodArg::Lm => Method::LevenbergMarquardt,
@@ -97,7 +99,9 @@ fn optimize(args: &OptimizeArgs) -> anyhow::Result<()> {
         AnyGraph::Se3(g) => run_graph(g, &loaded, args, options)?,
     };
     loaded.graph = graph;
-    loaded.write_g2o(&args.out).with_context(|| format!("cannot write {}", args.out.display()))?;
+    loaded
+        .write_g2o(&args.out)
+        .with_context(|| format!("cannot write {}", args.out.display()))?;
     println!("{summary}");
     Ok(())
 }
@@ -108,9 +112,15 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
     args: &OptimizeArgs,
     options: OptimizerOptions,
 ) -> anyhow::Result<String> {
-    let width = |p| args.kernel_width.or_else(|| chi2_quantile(D, p)).unwrap_or(D as f64);
+    let width = |p| {
+        args.kernel_width
+            .or_else(|| chi2_quantile(D, p))
+            .unwrap_or(D as f64)
+    };
     let kernel = match args.robust {
-        Robust::Huber => Some(Kernel::Huber { delta2: width(0.95) }),
+        Robust::Huber => Some(Kernel::Huber {
+            delta2: width(0.95),
+        }),
         Robust::Cauchy => Some(Kernel::Cauchy { c2: width(0.95) }),
         Robust::None | Robust::Gnc => None,
     };
@@ -124,14 +134,30 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
     let initial_chi2 = graph.chi2(ErrorModel::G2o);
     let mut optimizer = Optimizer::<D>::new(options);
     let start = Instant::now();
-    let (initial_cost, final_cost, iterations, termination, rejected) = if args.robust == Robust::Gnc {
-        let gnc = GncOptions { threshold: Some(width(0.99)), ..GncOptions::default() };
-        let r = optimizer.optimize_gnc(graph, &gnc)?;
-        (r.initial.initial_cost, r.last.final_cost, r.iterations, r.last.termination, Some(r))
-    } else {
-        let r = optimizer.optimize(graph)?;
-        (r.initial_cost, r.final_cost, r.iterations, r.termination, None)
-    };
+    let (initial_cost, final_cost, iterations, termination, rejected) =
+        if args.robust == Robust::Gnc {
+            let gnc = GncOptions {
+                threshold: Some(width(0.99)),
+                ..GncOptions::default()
+            };
+            let r = optimizer.optimize_gnc(graph, &gnc)?;
+            (
+                r.initial.initial_cost,
+                r.last.final_cost,
+                r.iterations,
+                r.last.termination,
+                Some(r),
+            )
+        } else {
+            let r = optimizer.optimize(graph)?;
+            (
+                r.initial_cost,
+                r.final_cost,
+                r.iterations,
+                r.termination,
+                None,
+            )
+        };
     let time_ms = start.elapsed().as_secs_f64() * 1e3;
     let final_chi2 = graph.chi2(ErrorModel::G2o);
     let model = match options.error_model {
@@ -141,7 +167,11 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
     println!(
         "objective error={model} initial={initial_cost:.6} final={final_cost:.6} gtsam_error={:.6} termination={termination:?} init={}",
         graph.gtsam_error(),
-        if loaded.had_vertices { "file" } else { "odometry" },
+        if loaded.had_vertices {
+            "file"
+        } else {
+            "odometry"
+        },
     );
     let mut line = format!(
         "graph nodes={} edges={} initial_chi2={initial_chi2:.6} final_chi2={final_chi2:.6} iterations={iterations} time_ms={time_ms:.1}",

@@ -22,6 +22,12 @@ pub fn cpu_seconds() -> Option<f64> {
     Some(ticks / 100.0)
 }
 
+/// CPU time of the calling thread in seconds, from /proc/thread-self/schedstat (nanoseconds).
+pub fn thread_cpu_seconds() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    Some(s.split_whitespace().next()?.parse::<f64>().ok()? * 1e-9)
+}
+
 /// Wall and CPU seconds of a closure.
 fn timed(f: impl FnOnce()) -> (f64, Option<f64>) {
     let (t0, c0) = (Instant::now(), cpu_seconds());
@@ -43,6 +49,8 @@ pub struct BenchReport {
     /// CPU milliseconds per frame with `threads` threads and with one (None without /proc).
     pub cpu_ms: Option<f64>,
     pub cpu_ms_one_thread: Option<f64>,
+    /// Single-thread CPU milliseconds per frame in binning, ray casting and shading, optics and sensors.
+    pub stage_ms: [f64; 3],
     /// PNG encoding of one frame's colour, depth and mask, CPU (else wall) milliseconds.
     pub png_ms: f64,
     pub audio_seconds: f64,
@@ -78,6 +86,20 @@ pub fn run(loaded: &LoadedScenario, frames: usize, seed: u64) -> Result<BenchRep
     };
     let (fps, cpu_ms) = time_render(&Renderer::new(&world));
     let (fps_one_thread, cpu_ms_one_thread) = time_render(&Renderer::new(&world).with_threads(1));
+    // Where a single-threaded frame spends its time.
+    let one = Renderer::new(&world).with_threads(1);
+    let mut stages = [0.0f64; 3];
+    for (k, &t) in times.iter().enumerate() {
+        let mut last = thread_cpu_seconds();
+        std::hint::black_box(one.render_robot_staged(0, k as u64, t, &mut |stage| {
+            let now = thread_cpu_seconds();
+            if let (Some(a), Some(b)) = (last, now) {
+                stages[stage] += b - a;
+            }
+            last = now;
+        }));
+    }
+    let stage_ms = stages.map(|s| 1e3 * s / frames as f64);
 
     let frame = Renderer::new(&world).render_robot(0, 0, times[0]);
     let dir = std::env::temp_dir().join(format!("af-sim-bench-{}", std::process::id()));
@@ -119,6 +141,7 @@ pub fn run(loaded: &LoadedScenario, frames: usize, seed: u64) -> Result<BenchRep
         fps_one_thread,
         cpu_ms,
         cpu_ms_one_thread,
+        stage_ms,
         png_ms,
         audio_seconds: dur,
         sources: scene.heard_by(0).len(),
@@ -148,6 +171,11 @@ impl std::fmt::Display for BenchReport {
                 self.threads
             )?;
         }
+        writeln!(
+            f,
+            "render stages (1 thread, CPU per frame): binning {:.2} ms, ray casting and shading {:.1} ms, optics and sensor noise {:.1} ms",
+            self.stage_ms[0], self.stage_ms[1], self.stage_ms[2]
+        )?;
         writeln!(f, "png encode (rgb + depth + mask): {:.1} ms per frame", self.png_ms)?;
         writeln!(
             f,

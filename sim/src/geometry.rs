@@ -86,34 +86,22 @@ pub fn intersect(shape: &Shape, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) 
 
 #[inline]
 fn intersect_box(half: [f64; 3], o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<LocalHit> {
-    let mut t_near = f64::NEG_INFINITY;
+    // Branch-free slabs: a zero direction component gives infinite slab bounds of the right signs.
+    let mut near = [0.0; 3];
     let mut t_far = f64::INFINITY;
-    let mut axis = 0;
     for k in 0..3 {
-        if d[k].abs() < 1e-12 {
-            if o[k].abs() > half[k] {
-                return None;
-            }
-            continue;
-        }
         let inv = 1.0 / d[k];
-        let (mut a, mut b) = ((-half[k] - o[k]) * inv, (half[k] - o[k]) * inv);
-        if a > b {
-            std::mem::swap(&mut a, &mut b);
-        }
-        if a > t_near {
-            t_near = a;
-            axis = k;
-        }
-        t_far = t_far.min(b);
-        if t_near > t_far {
-            return None;
-        }
+        let a = (-half[k] - o[k]) * inv;
+        let b = (half[k] - o[k]) * inv;
+        near[k] = a.min(b);
+        t_far = t_far.min(a.max(b));
     }
+    let t_near = near[0].max(near[1]).max(near[2]);
     // Rays starting inside a solid see nothing of it (bodies never contain cameras except their own).
-    if t_near < t_min {
+    if !(t_near <= t_far) || t_near < t_min {
         return None;
     }
+    let axis = if t_near == near[0] { 0 } else if t_near == near[1] { 1 } else { 2 };
     let p = o + d * t_near;
     let sign = if d[axis] > 0.0 { -1.0 } else { 1.0 };
     let mut normal = Vector3::zeros();

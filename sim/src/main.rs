@@ -41,6 +41,24 @@ enum Command {
         /// Also draw a top-down map of the room and the paths into this PNG.
         #[arg(long)]
         map: Option<PathBuf>,
+        /// Also print every body's position and heading at this interval, seconds.
+        #[arg(long)]
+        timeline: Option<f64>,
+    },
+    /// Renders one robot's view at one time into a PNG (colour, with moving bodies tinted), for authoring.
+    Snapshot {
+        #[arg(long)]
+        scenario: PathBuf,
+        /// Robot id.
+        #[arg(long)]
+        robot: String,
+        /// Time, seconds.
+        #[arg(long)]
+        time: f64,
+        #[arg(long)]
+        out: PathBuf,
+        #[arg(long)]
+        seed: Option<u64>,
     },
     /// Prints rendering frames per second and the audio real-time factor.
     Bench {
@@ -78,7 +96,7 @@ fn main() -> anyhow::Result<()> {
             }
             println!("audio {:.1} s, rendering and writing {:.1} s; dataset in {}", s.audio_seconds, s.render_seconds, out.display());
         }
-        Command::Check { scenario, seed, step, map } => {
+        Command::Check { scenario, seed, step, map, timeline } => {
             let loaded = LoadedScenario::load(&scenario)?;
             let world = World::build(&loaded, seed.unwrap_or(loaded.scenario.seed))?;
             println!("{}: valid; {} robots, {} people, {} sources", scenario.display(), world.robots.len(), world.people.len(), world.sources.len());
@@ -88,6 +106,24 @@ fn main() -> anyhow::Result<()> {
                 println!("map written to {}", m.display());
             }
             print!("{}", af_sim::stats::compute(&world, step, 4));
+            if let Some(dt) = timeline {
+                anyhow::ensure!(dt > 0.0, "--timeline must be positive");
+                print!("{}", af_sim::stats::timeline(&world, dt));
+            }
+        }
+        Command::Snapshot { scenario, robot, time, out, seed } => {
+            let loaded = LoadedScenario::load(&scenario)?;
+            let world = World::build(&loaded, seed.unwrap_or(loaded.scenario.seed))?;
+            let r = world.robots.iter().position(|x| x.id == robot).with_context(|| format!("no robot {robot}"))?;
+            let f = af_sim::render::Renderer::new(&world).render_robot(r, 0, time);
+            let mut rgb = f.rgb.clone();
+            for (i, m) in f.mask.iter().enumerate() {
+                if *m != 0 {
+                    rgb[3 * i] = rgb[3 * i].saturating_add(90);
+                }
+            }
+            af_sim::dataset::write_png(&out, f.width, f.height, af_sim::dataset::PngData::Rgb8(&rgb))?;
+            println!("{robot} at {time} s: moving bodies cover {:.1} % of the image; written to {}", 100.0 * f.dynamic_fraction(), out.display());
         }
         Command::Bench { scenario, frames, seed } => {
             let loaded = LoadedScenario::load(&scenario)?;

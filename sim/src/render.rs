@@ -166,7 +166,19 @@ impl<'w> Renderer<'w> {
     /// Renders the world at time `t` from `t_world_cam`, leaving out robot `exclude`'s body. `stream` names
     /// the frame's noise streams.
     pub fn render(&self, t_world_cam: &Isometry3<f64>, exclude: Option<usize>, t: f64, stream: u64) -> Frame {
+        self.render_stages(t_world_cam, exclude, t, stream, &mut |_| {})
+    }
+
+    /// Renders frame `index` of robot `robot` calling `mark(stage)` after each stage (0: binning, 1: ray casting
+    /// and shading, 2: optics and sensors), for profiling.
+    pub fn render_robot_staged(&self, robot: usize, index: u64, t: f64, mark: &mut dyn FnMut(usize)) -> Frame {
+        let t_world_cam = self.world.t_world_cam(robot, t);
+        self.render_stages(&t_world_cam, Some(robot), t, ((robot as u64) << 32) | index, mark)
+    }
+
+    fn render_stages(&self, t_world_cam: &Isometry3<f64>, exclude: Option<usize>, t: f64, stream: u64, mark: &mut dyn FnMut(usize)) -> Frame {
         let fd = self.prepare(t_world_cam, exclude, t);
+        mark(0);
         let (w, h) = (self.cam.width as usize, self.cam.height as usize);
         let jobs: Vec<usize> = (0..h.div_ceil(ROWS_PER_JOB)).collect();
 
@@ -200,6 +212,7 @@ impl<'w> Renderer<'w> {
             mask.extend(m);
         }
 
+        mark(1);
         // Pass 2: optics and sensors.
         let seed = self.world.seed;
         let blur = blur_weight(self.cfg.blur);
@@ -253,6 +266,7 @@ impl<'w> Renderer<'w> {
             rgb.extend(c);
             depth.extend(d);
         }
+        mark(2);
         Frame { width: w, height: h, rgb, depth, mask, depth_clean: zc }
     }
 

@@ -87,6 +87,39 @@ pub fn compute(world: &World, step: f64, downscale: u32) -> Stats {
             noisy_occluder: noisy as f64 / n,
         });
     }
+    Stats { robots, pairs: shared_viewpoints(world, step) }
+}
+
+/// Every body's position (m) and heading (degrees) every `dt` seconds, one line per time.
+pub fn timeline(world: &World, dt: f64) -> String {
+    let mut out = String::from("t_s");
+    let bodies: Vec<(&str, &crate::trajectory::Trajectory)> = world
+        .robots
+        .iter()
+        .map(|r| (r.id.as_str(), &r.trajectory))
+        .chain(world.people.iter().map(|p| (p.name.as_str(), &p.trajectory)))
+        .collect();
+    for (name, _) in &bodies {
+        out.push_str(&format!("  {name:>18}"));
+    }
+    out.push('\n');
+    let mut t = 0.0;
+    while t <= world.scenario.duration + 1e-9 {
+        out.push_str(&format!("{t:5.1}"));
+        for (_, tr) in &bodies {
+            let s = tr.state(t);
+            out.push_str(&format!("  {:5.2} {:5.2} {:>5.0}deg", s.x, s.y, wrap_angle(s.yaw).to_degrees()));
+        }
+        out.push('\n');
+        t += dt;
+    }
+    out
+}
+
+/// For every ordered pair of robots: their closest approach and how many seconds of the first one's path
+/// (sampled every `step` s) the second one also passes within 0.75 m and 35 degrees of heading, at any time.
+pub fn shared_viewpoints(world: &World, step: f64) -> Vec<PairStats> {
+    let times: Vec<f64> = (0..).map(|k| k as f64 * step).take_while(|&t| t < world.scenario.duration).collect();
     let mut pairs = Vec::new();
     let poses: Vec<Vec<(f64, f64, f64)>> = (0..world.robots.len())
         .map(|r| {
@@ -121,7 +154,7 @@ pub fn compute(world: &World, step: f64, downscale: u32) -> Stats {
             pairs.push(PairStats { a: world.robots[a].id.clone(), b: world.robots[b].id.clone(), min_distance, shared_viewpoints: shared });
         }
     }
-    Stats { robots, pairs }
+    pairs
 }
 
 impl fmt::Display for Stats {

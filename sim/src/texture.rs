@@ -28,8 +28,8 @@ struct Level {
 #[derive(Debug, Clone)]
 pub struct Texture {
     levels: Vec<Level>,
-    /// Metres per texel of level 0 along u and v.
-    texel: [f64; 2],
+    /// Texels of level 0 per metre along the denser direction.
+    inv_texel: f64,
     /// Whether u, v repeat (patterns) or clamp to the edge (posters and images on a single face).
     wrap: bool,
 }
@@ -85,14 +85,13 @@ impl Texture {
             cur = next;
             n = m;
         }
-        Self { levels, texel: [extent[0] / size as f64, extent[1] / size as f64], wrap }
+        Self { levels, inv_texel: size as f64 / extent[0].min(extent[1]), wrap }
     }
 
     /// Colour in [0, 1] at (u, v) metres for a pixel whose footprint on the surface is `footprint` metres.
     #[inline]
     pub fn sample(&self, u: f64, v: f64, footprint: f64) -> [f32; 3] {
-        let texel = self.texel[0].min(self.texel[1]);
-        let lod = rough_log2((footprint / texel).max(1e-9)).clamp(0.0, (self.levels.len() - 1) as f64);
+        let lod = rough_log2((footprint * self.inv_texel).max(1e-9)).clamp(0.0, (self.levels.len() - 1) as f64);
         // Blend two levels only in the middle half between them ("brilinear" filtering): nearly the look of
         // trilinear filtering at about three quarters of its cost.
         let l0 = lod as usize;
@@ -115,7 +114,8 @@ impl Texture {
         let x = u * lv.inv_texel[0] - 0.5;
         let y = v * lv.inv_texel[1] - 0.5;
         let (xi, yi) = (floor_i64(x), floor_i64(y));
-        let (fx, fy) = ((x - xi as f64) as f32, (y - yi as f64) as f32);
+        // 8-bit fixed-point weights: the blend stays in integers and converts once per channel.
+        let (fx, fy) = (((x - xi as f64) * 256.0) as u32, ((y - yi as f64) * 256.0) as u32);
         let (x0, x1, y0, y1) = if self.wrap {
             let m = n as i64 - 1;
             ((xi & m) as usize, ((xi + 1) & m) as usize, (yi & m) as usize, ((yi + 1) & m) as usize)
@@ -125,13 +125,11 @@ impl Texture {
         };
         let at = |x: usize, y: usize| lv.data[Level::index(n, x, y)];
         let (t00, t10, t01, t11) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
-        let w00 = (1.0 - fx) * (1.0 - fy) * (1.0 / 255.0);
-        let w10 = fx * (1.0 - fy) * (1.0 / 255.0);
-        let w01 = (1.0 - fx) * fy * (1.0 / 255.0);
-        let w11 = fx * fy * (1.0 / 255.0);
+        let (w00, w10, w01, w11) = ((256 - fx) * (256 - fy), fx * (256 - fy), (256 - fx) * fy, fx * fy);
         let mut out = [0f32; 3];
         for k in 0..3 {
-            out[k] = t00[k] as f32 * w00 + t10[k] as f32 * w10 + t01[k] as f32 * w01 + t11[k] as f32 * w11;
+            let v = t00[k] as u32 * w00 + t10[k] as u32 * w10 + t01[k] as u32 * w01 + t11[k] as u32 * w11;
+            out[k] = v as f32 * (1.0 / (255.0 * 65536.0));
         }
         out
     }

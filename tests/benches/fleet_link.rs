@@ -6,7 +6,7 @@
 //!   Baseline in the same run: the store alone, fed the same messages without zenoh or outboxes, so the
 //!   ratio shows what the link costs on top of validation and storage.
 //!
-//! Options (environment): AF_BENCH_AGENTS (20), AF_BENCH_KEYFRAMES per agent (60), AF_BENCH_FEATURES (1000).
+//! Options (environment): AF_BENCH_AGENTS (20), AF_BENCH_KEYFRAMES per agent (150), AF_BENCH_FEATURES (1000).
 
 use std::time::{Duration, Instant};
 
@@ -24,7 +24,7 @@ fn env_or(name: &str, default: usize) -> usize {
 fn main() {
     // `cargo bench` passes `--bench`; this harness has no options of its own.
     let agents = env_or("AF_BENCH_AGENTS", 20);
-    let per_agent = env_or("AF_BENCH_KEYFRAMES", 60) as u64;
+    let per_agent = env_or("AF_BENCH_KEYFRAMES", 150) as u64;
     let features = env_or("AF_BENCH_FEATURES", 1000);
     let world = World::new(11);
     let limits = Limits::default();
@@ -34,7 +34,10 @@ fn main() {
     let sizes: Vec<usize> = (0..20)
         .map(|seq| {
             let kf = r.keyframe(seq).keyframe;
-            Envelope { robot: "sizer".into(), epoch: 0, seq, payload: Payload::Keyframe(kf) }.encode(&limits).unwrap().len()
+            Envelope { robot: "sizer".into(), epoch: 0, seq, payload: Payload::Keyframe(kf) }
+                .encode(&limits)
+                .unwrap()
+                .len()
         })
         .collect();
     let mean = sizes.iter().sum::<usize>() as f64 / sizes.len() as f64;
@@ -60,7 +63,8 @@ fn main() {
     let messages: Vec<(String, u64, Vec<u8>)> = (0..per_agent)
         .flat_map(|seq| names.iter().zip(&streams).map(move |(n, s)| (n.clone(), seq, s[seq as usize].clone())))
         .map(|(n, seq, kf)| {
-            let bytes = Envelope { robot: n.clone(), epoch: 0, seq, payload: Payload::Keyframe(kf) }.encode(&limits).unwrap();
+            let bytes =
+                Envelope { robot: n.clone(), epoch: 0, seq, payload: Payload::Keyframe(kf) }.encode(&limits).unwrap();
             (n, seq, bytes)
         })
         .collect();
@@ -71,8 +75,15 @@ fn main() {
         for (robot, seq, bytes) in chunk {
             let env = protocol::decode(bytes, &limits).unwrap();
             let Payload::Keyframe(kf) = &env.payload else { unreachable!() };
-            b.insert_keyframe(&NewKeyframe { robot, epoch: 0, seq: *seq, keyframe: kf, message: bytes, received_ms: 0 })
-                .unwrap();
+            b.insert_keyframe(&NewKeyframe {
+                robot,
+                epoch: 0,
+                seq: *seq,
+                keyframe: kf,
+                message: bytes,
+                received_ms: 0,
+            })
+            .unwrap();
         }
         b.commit().unwrap();
     }

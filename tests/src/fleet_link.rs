@@ -145,9 +145,9 @@ impl Proc {
     }
 
     /// Every stdout line so far.
-    pub fn output(&mut self) -> &[String] {
+    pub fn output(&mut self) -> Vec<String> {
         self.seen.extend(self.lines.try_iter());
-        &self.seen
+        self.seen.clone()
     }
 }
 

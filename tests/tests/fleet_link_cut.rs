@@ -62,7 +62,10 @@ fn link_cut_for_10_s_then_the_outbox_drains() {
     std::thread::sleep(Duration::from_secs(10).saturating_sub(cut_at.elapsed()));
     let (mike_later, november_later) = (count("mike"), count("november"));
     assert_eq!(mike_cut, mike_later, "nothing gets through a cut link");
-    assert!(november_later >= november_cut + 100, "the direct agent kept streaming: {november_cut} -> {november_later}");
+    assert!(
+        november_later >= november_cut + 100,
+        "the direct agent kept streaming: {november_cut} -> {november_later}"
+    );
     assert!(mike_later < KEYFRAMES / 2, "the cut came early in the stream: {mike_later}");
     proxy.restore();
 
@@ -73,7 +76,8 @@ fn link_cut_for_10_s_then_the_outbox_drains() {
     for a in [&mut cut_agent, &mut direct] {
         let status = a.wait(Duration::from_secs(60));
         assert!(status.success(), "{} failed: {status}", a.name);
-        assert!(a.output().iter().any(|l| l.contains("outbox drained")), "{:?}", a.output());
+        let out = a.output();
+        assert!(out.iter().any(|l| l.contains("outbox drained")), "{out:?}");
     }
     let status = server.terminate(Duration::from_secs(20));
     assert!(status.success(), "server exit: {status}");

@@ -151,7 +151,8 @@ fn bad_messages_are_rejected_and_counted_while_the_server_serves_the_others() {
     // Poses are checked as carefully (on zenoh's thread, not the ingest thread).
     let pose_rejected = poll(Duration::from_secs(5), || {
         let s = server.stats();
-        (s.get("poser", "rejected:truncated").messages == 1 && s.get("poser", "received:pose").messages == 1).then_some(())
+        (s.get("poser", "rejected:truncated").messages == 1 && s.get("poser", "received:pose").messages == 1)
+            .then_some(())
     });
     assert!(pose_rejected.is_some(), "the garbage pose was not counted: {:?}", server.stats().robot("poser"));
     // Bytes are counted too.
@@ -167,9 +168,13 @@ fn bad_messages_are_rejected_and_counted_while_the_server_serves_the_others() {
     assert_eq!(store.keyframe_ids("bad").unwrap(), vec![(0, 0), (0, 1), (0, 2), (5, 0)]);
     assert_eq!(store.keyframe_ids("good").unwrap(), (0..40).map(|q| (0, q)).collect::<Vec<_>>());
     // The stored seq 1 is the first one received, not the conflicting resend.
-    assert_eq!(store.keyframe("bad", 0, 1).unwrap().unwrap().keyframe.masked_fraction, bad.keyframe(1).keyframe.masked_fraction);
+    assert_eq!(
+        store.keyframe("bad", 0, 1).unwrap().unwrap().keyframe.masked_fraction,
+        bad.keyframe(1).keyframe.masked_fraction
+    );
     // Counters were saved with the batches.
     let saved = store.counters().unwrap();
-    let saved_conflicts = saved.iter().find(|c| c.robot == "bad" && c.counter == "rejected:conflict").map(|c| c.messages);
+    let saved_conflicts =
+        saved.iter().find(|c| c.robot == "bad" && c.counter == "rejected:conflict").map(|c| c.messages);
     assert_eq!(saved_conflicts, Some(1));
 }

@@ -63,7 +63,8 @@ fn server_and_agent_killed_mid_stream_lose_and_duplicate_nothing() {
         let status = p.wait(Duration::from_secs(90));
         assert!(status.success(), "{} failed: {status}", p.name);
     }
-    assert!(b.output().iter().any(|l| l.contains("resumes at seq")), "{:?}", b.output());
+    let out = b.output();
+    assert!(out.iter().any(|l| l.contains("resumes at seq")), "{out:?}");
     let status = server.terminate(Duration::from_secs(20));
     assert!(status.success(), "server exit: {status}");
 

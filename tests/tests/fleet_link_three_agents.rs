@@ -54,7 +54,8 @@ fn three_agents_stream_500_keyframes_each_exactly_once_in_order() {
     for a in &mut agents {
         let status = a.wait(Duration::from_secs(90));
         assert!(status.success(), "{} failed: {status}", a.name);
-        assert!(a.output().iter().any(|l| l.contains("outbox drained")), "{}: {:?}", a.name, a.output());
+        let out = a.output();
+        assert!(out.iter().any(|l| l.contains("outbox drained")), "{}: {out:?}", a.name);
     }
     // Liveliness tokens go with the agents' sessions.
     let gone = poll(Duration::from_secs(10), || {
@@ -78,9 +79,14 @@ fn three_agents_stream_500_keyframes_each_exactly_once_in_order() {
         assert_eq!((epochs[0].next_seq, epochs[0].keyframes), (KEYFRAMES, KEYFRAMES));
         assert!(store.gaps(Some(r)).unwrap().is_empty());
         // The stored keyframes are the generated ones, as the wire quantises them.
-        let mut gen = world.robot(r, FEATURES);
+        let mut generator = world.robot(r, FEATURES);
         for seq in [0, 1, 250, KEYFRAMES - 1] {
-            let sent = Envelope { robot: r.into(), epoch: 0, seq, payload: Payload::Keyframe(gen.keyframe(seq).keyframe) };
+            let sent = Envelope {
+                robot: r.into(),
+                epoch: 0,
+                seq,
+                payload: Payload::Keyframe(generator.keyframe(seq).keyframe),
+            };
             let expect = protocol::decode(&sent.encode(&Limits::default()).unwrap(), &Limits::default()).unwrap();
             let Payload::Keyframe(expect) = expect.payload else { unreachable!() };
             assert_eq!(store.keyframe(r, 0, seq).unwrap().unwrap().keyframe, expect, "robot {r} seq {seq}");
@@ -98,8 +104,15 @@ fn three_agents_stream_500_keyframes_each_exactly_once_in_order() {
     for r in ROBOTS {
         assert_eq!(get(r, stats::STORED), KEYFRAMES, "robot {r}");
         let received = get(r, "received:keyframe");
-        assert_eq!(received, get(r, stats::STORED) + get(r, stats::DUPLICATE) + get(r, stats::OUT_OF_ORDER), "robot {r}");
-        assert!(counters.iter().all(|c| !(c.robot == r && c.counter.starts_with("rejected:"))), "robot {r}: {counters:?}");
+        assert_eq!(
+            received,
+            get(r, stats::STORED) + get(r, stats::DUPLICATE) + get(r, stats::OUT_OF_ORDER),
+            "robot {r}"
+        );
+        assert!(
+            counters.iter().all(|c| !(c.robot == r && c.counter.starts_with("rejected:"))),
+            "robot {r}: {counters:?}"
+        );
         let bytes = counters.iter().find(|c| c.robot == r && c.counter == stats::STORED).unwrap().bytes;
         assert!(bytes > KEYFRAMES * 20_000, "robot {r}: {bytes} bytes stored");
     }

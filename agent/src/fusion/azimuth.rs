@@ -132,8 +132,8 @@ mod tests {
         let c = cam();
         // Straight ahead: the principal point.
         assert!((col(azimuth_to_column(0.0, 2.0, &c, &t)) - 319.5).abs() < 1e-9);
-        // 30 degrees left: 319.5 - 318 tan 30 = 135.9033.
-        assert!((col(azimuth_to_column(30.0, 2.0, &c, &t)) - 135.903_282).abs() < 1e-5);
+        // 30 degrees left: 319.5 - 318 tan 30 = 319.5 - 183.59739 = 135.90261.
+        assert!((col(azimuth_to_column(30.0, 2.0, &c, &t)) - 135.902_614).abs() < 1e-5);
         // 45 degrees right: 319.5 + 318 = 637.5, still inside a 640 pixel image.
         assert!((col(azimuth_to_column(-45.0, 3.0, &c, &t)) - 637.5).abs() < 1e-9);
         // Beyond the field of view and behind: the border on the source's side.

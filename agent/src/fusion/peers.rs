@@ -77,8 +77,16 @@ fn convex_hull(mut pts: Vec<Vector2<f64>>) -> Vec<Vector2<f64>> {
     }
     let cross = |o: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);
     let mut hull: Vec<Vector2<f64>> = Vec::with_capacity(2 * pts.len());
-    for p in pts.iter().chain(pts.iter().rev().skip(1)) {
+    // Lower hull left to right, then upper hull right to left; the upper pass never pops into the lower.
+    for p in &pts {
         while hull.len() >= 2 && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
+            hull.pop();
+        }
+        hull.push(*p);
+    }
+    let lower = hull.len() + 1;
+    for p in pts.iter().rev().skip(1) {
+        while hull.len() >= lower && cross(&hull[hull.len() - 2], &hull[hull.len() - 1], p) <= 0.0 {
             hull.pop();
         }
         hull.push(*p);
@@ -110,7 +118,7 @@ mod tests {
     fn cube_in_front_projects_to_its_near_face() {
         // Near face at z = 3.5: corners at (+-0.5, +-0.5) project to 320 +- 500 * 0.5 / 3.5 = 320 +- 71.43.
         let poly = project_box(&cam(), &Isometry3::identity(), &cube_at(4.0)).unwrap();
-        assert_eq!(poly.len(), 4);
+        assert_eq!(poly.len(), 4, "{poly:?}");
         let (xmin, xmax) = poly.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| (a.0.min(p.x), a.1.max(p.x)));
         let (ymin, ymax) = poly.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |a, p| (a.0.min(p.y), a.1.max(p.y)));
         assert!((xmin - (320.0 - 500.0 * 0.5 / 3.5)).abs() < 1e-9 && (xmax - (320.0 + 500.0 * 0.5 / 3.5)).abs() < 1e-9);
@@ -146,9 +154,9 @@ mod tests {
     #[test]
     fn box_behind_is_dropped_and_straddling_box_is_clipped() {
         assert!(project_box(&cam(), &Isometry3::identity(), &cube_at(-3.0)).is_none());
-        // A long box reaching from behind the camera to 5 m ahead, 0.5 m to the right: clipped at the near
-        // plane, its image reaches the right edge of the image (and far beyond), and starts left of where
-        // its far end projects.
+        // A long box (x from 0.5 to 1 m, z from -2 to 5 m) reaching from behind the camera: clipped at the
+        // near plane, its image reaches far beyond the right edge and starts where its far inner edge
+        // projects.
         let peer = PeerBox {
             t_world_base: Isometry3::from_parts(Translation3::new(0.75, 0.0, 1.5), UnitQuaternion::identity()),
             footprint: Footprint { size: [0.5, 0.5, 7.0], center: Some([0.0, 0.0, 0.0]) },
@@ -156,8 +164,8 @@ mod tests {
         let poly = project_box(&cam(), &Isometry3::identity(), &peer).unwrap();
         let xmax = poly.iter().map(|p| p.x).fold(f64::NEG_INFINITY, f64::max);
         let xmin = poly.iter().map(|p| p.x).fold(f64::INFINITY, f64::min);
-        // The near-plane crossing at x = 0.5 m projects to 320 + 500 * 0.5 / 0.05 = 5320.
-        assert!((xmax - 5320.0).abs() < 1e-6, "{xmax}");
+        // The near-plane crossing of the outer edge (x = 1 m) projects to 320 + 500 * 1 / 0.05 = 10320.
+        assert!((xmax - 10320.0).abs() < 1e-6, "{xmax}");
         // The far face's inner edge at x = 0.5, z = 5: 320 + 50 = 370.
         assert!((xmin - 370.0).abs() < 1e-6, "{xmin}");
         let mut m = Mask::new(640, 480);

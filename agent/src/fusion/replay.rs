@@ -104,13 +104,12 @@ impl Default for MaskConfig {
     }
 }
 
-/// The odometry configuration file (`configs/vo.toml`).
+/// The odometry configuration file (`configs/vo.toml`). SSL has its own file (`configs/ssl.toml`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct VoConfig {
     pub tracker: TrackerConfig,
     pub masks: MaskConfig,
-    pub ssl: SslConfig,
 }
 
 impl VoConfig {
@@ -133,6 +132,8 @@ impl VoConfig {
 pub struct ReplayOptions {
     pub mode: MaskMode,
     pub config: VoConfig,
+    /// SSL settings, used by the `ssl` modes.
+    pub ssl: SslConfig,
     /// Only these frames of the sequence.
     pub frames: Option<FrameRange>,
 }
@@ -234,7 +235,7 @@ pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayEr
     let cam = Pinhole::from_intrinsics(&cal.camera);
     let mode_err = |message: String| ReplayError::Mode { dir: dir.to_path_buf(), message };
 
-    let mut ssl = if mode.uses_ssl() { Some(SslStream::open(&dataset, &cal, &cfg.ssl).map_err(|e| match e {
+    let mut ssl = if mode.uses_ssl() { Some(SslStream::open(&dataset, &cal, &opts.ssl).map_err(|e| match e {
         SslOpenError::Missing(m) => mode_err(m),
         SslOpenError::Ssl(e) => ReplayError::Ssl(e),
     })?) } else { None };
@@ -487,5 +488,42 @@ impl SslStream {
             self.next = end;
         }
         Ok(&self.peaks)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn documented_config_equals_the_defaults() {
+        let path = Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/vo.toml"));
+        assert_eq!(VoConfig::load(path).unwrap(), VoConfig::default());
+        let bad = toml::from_str::<VoConfig>("[tracker]\nfast_treshold = 3\n");
+        assert!(bad.unwrap_err().to_string().contains("fast_treshold"));
+    }
+
+    #[test]
+    fn mask_modes_parse() {
+        for m in [MaskMode::None, MaskMode::Ssl, MaskMode::Peers, MaskMode::SslPeers, MaskMode::Oracle] {
+            assert_eq!(m.as_str().parse::<MaskMode>().unwrap(), m);
+        }
+        assert!("ssl,peers".parse::<MaskMode>().is_err());
+        assert!(MaskMode::SslPeers.uses_ssl() && MaskMode::SslPeers.uses_peers() && !MaskMode::Oracle.uses_ssl());
+    }
+
+    #[test]
+    fn poses_are_interpolated_between_close_samples_only() {
+        use nalgebra::Translation3;
+        let p = |x: f64| Isometry3::from_parts(Translation3::new(x, 0.0, 0.0), nalgebra::UnitQuaternion::identity());
+        let t = Trajectory::from_parts(vec![0.0, 0.1, 1.0], vec![p(0.0), p(1.0), p(2.0)]).unwrap();
+        assert!((pose_at(&t, 0.05, 0.1).unwrap().translation.x - 0.5).abs() < 1e-12);
+        assert_eq!(pose_at(&t, 0.5, 0.1), None);
+        assert_eq!(pose_at(&t, 0.95, 0.1).map(|q| q.translation.x), Some(2.0));
+    }
+
+    #[test]
+    fn grey_is_bt601_luma() {
+        assert_eq!(gray_from_rgb(&[255, 255, 255, 0, 0, 0, 255, 0, 0, 0, 255, 0]), vec![255, 0, 77, 149]);
     }
 }

@@ -198,7 +198,8 @@ impl Link {
     /// Publishes the latest pose (frame `frame` of `epoch`), best-effort; returns whether it went out
     /// (false while disconnected or when the link is congested).
     pub fn send_pose(&self, epoch: u32, frame: u64, pose: &Pose) -> Result<bool, LinkError> {
-        let env = Envelope { robot: self.shared.config.robot.clone(), epoch, seq: frame, payload: Payload::Pose(*pose) };
+        let env =
+            Envelope { robot: self.shared.config.robot.clone(), epoch, seq: frame, payload: Payload::Pose(*pose) };
         let bytes = env.encode(&self.shared.config.limits)?;
         if !lock(&self.shared.status).connected {
             return Ok(false);
@@ -330,9 +331,8 @@ fn open_session(shared: &Arc<Shared>, wake: &Sender<Wake>) -> Result<Session, Li
 
 /// Decodes a server message and checks it against the key it came on.
 fn decode_server(shared: &Shared, key: &str, bytes: &[u8]) -> Option<Envelope> {
-    let result = Key::parse(key)
-        .map_err(|e| WireError::Invalid { field: "key", reason: e.to_string() })
-        .and_then(|k| {
+    let result =
+        Key::parse(key).map_err(|e| WireError::Invalid { field: "key", reason: e.to_string() }).and_then(|k| {
             let h = protocol::decode_header(bytes, &shared.config.limits)?;
             h.check_key(&k)?;
             h.decode(&shared.config.limits)
@@ -351,7 +351,10 @@ fn on_correction(shared: &Shared, key: &str, bytes: &[u8]) {
     let Some(Envelope { payload: Payload::Correction(c), .. }) = decode_server(shared, key, bytes) else { return };
     let mut held = lock(&shared.correction);
     // Graph versions only grow, across server restarts too; republications repeat the same version.
-    if held.as_ref().is_none_or(|h| c.graph_version > h.graph_version || (c.graph_version == h.graph_version && c != *h)) {
+    if held
+        .as_ref()
+        .is_none_or(|h| c.graph_version > h.graph_version || (c.graph_version == h.graph_version && c != *h))
+    {
         *held = Some(c);
         shared.updates.fetch_add(1, Ordering::Relaxed);
     }
@@ -384,7 +387,13 @@ fn link_thread(shared: &Arc<Shared>, wake: &Sender<Wake>, rx: &Receiver<Wake>) {
     let mut retry = Duration::from_millis(shared.config.zenoh.retry_initial_ms);
     let retry_max = Duration::from_millis(shared.config.zenoh.retry_max_ms);
     let mut session: Option<Session> = None;
-    let mut st = SendState { cursor: None, in_flight: VecDeque::new(), progress: Instant::now(), last_hello: None, seq_hello: 0 };
+    let mut st = SendState {
+        cursor: None,
+        in_flight: VecDeque::new(),
+        progress: Instant::now(),
+        last_hello: None,
+        seq_hello: 0,
+    };
     let mut last_poll = Instant::now() - poll;
     'outer: while !shared.stop.load(Ordering::Relaxed) {
         if session.is_none() {
@@ -488,7 +497,12 @@ fn send_hello(shared: &Shared, s: &Session, st: &mut SendState) {
     };
     let mut hello = shared.hello.clone();
     hello.oldest_unacked = oldest;
-    let env = Envelope { robot: shared.config.robot.clone(), epoch: next.epoch, seq: next.seq, payload: Payload::Hello(hello) };
+    let env = Envelope {
+        robot: shared.config.robot.clone(),
+        epoch: next.epoch,
+        seq: next.seq,
+        payload: Payload::Hello(hello),
+    };
     st.last_hello = Some(Instant::now());
     st.seq_hello += 1;
     let sent = env.encode(&shared.config.limits).map_err(LinkError::from).and_then(|bytes| {

@@ -110,13 +110,16 @@ impl Outbox {
     pub fn push(&mut self, id: KeyframeId, stamp: f64, message: &[u8], now_ms: i64) -> Result<()> {
         let in_order = match self.last {
             None => id.seq == 0,
-            Some(l) => (id.epoch == l.epoch && Some(id.seq) == l.seq.checked_add(1)) || (id.epoch > l.epoch && id.seq == 0),
+            Some(l) => {
+                (id.epoch == l.epoch && Some(id.seq) == l.seq.checked_add(1)) || (id.epoch > l.epoch && id.seq == 0)
+            }
         };
         if !in_order {
             return Err(OutboxError::OutOfOrder { last: self.last, next: id });
         }
         let same_epoch = self.last.is_some_and(|l| l.epoch == id.epoch);
-        if same_epoch && !(stamp > self.last_stamp) {
+        // Written as a comparison that a NaN stamp fails too.
+        if same_epoch && stamp.partial_cmp(&self.last_stamp) != Some(std::cmp::Ordering::Greater) {
             return Err(OutboxError::StampNotIncreasing { next: id, stamp, last: self.last_stamp });
         }
         let seq = seq_sql(id.seq)?;
@@ -146,7 +149,12 @@ impl Outbox {
 
     /// Up to `limit` keyframes after `after` (from the oldest when `None`), in id order, restricted to
     /// one epoch (`epoch`) when given.
-    pub fn after(&self, after: Option<KeyframeId>, epoch: Option<u32>, limit: usize) -> Result<Vec<(KeyframeId, Vec<u8>)>> {
+    pub fn after(
+        &self,
+        after: Option<KeyframeId>,
+        epoch: Option<u32>,
+        limit: usize,
+    ) -> Result<Vec<(KeyframeId, Vec<u8>)>> {
         let (e, s) = match after {
             Some(k) => (i64::from(k.epoch), seq_sql(k.seq)?),
             None => (-1, -1),
@@ -224,7 +232,10 @@ mod tests {
         assert_eq!(o.last_id(), Some(id(2, 0)));
         assert_eq!(o.pending().unwrap(), Pending { keyframes: 6, bytes: 52, oldest: Some(id(0, 0)) });
         let all = o.after(None, None, 100).unwrap();
-        assert_eq!(all.iter().map(|(k, _)| *k).collect::<Vec<_>>(), [0, 1, 2, 3, 4].map(|s| id(0, s)).into_iter().chain([id(2, 0)]).collect::<Vec<_>>());
+        assert_eq!(
+            all.iter().map(|(k, _)| *k).collect::<Vec<_>>(),
+            [0, 1, 2, 3, 4].map(|s| id(0, s)).into_iter().chain([id(2, 0)]).collect::<Vec<_>>()
+        );
         assert_eq!(all[3].1, vec![3u8; 10]);
         assert_eq!(o.after(Some(id(0, 3)), None, 100).unwrap().len(), 2);
         assert_eq!(o.after(None, Some(0), 2).unwrap().len(), 2);
@@ -233,7 +244,10 @@ mod tests {
         assert!(!o.contains(id(0, 2)).unwrap());
         assert!(o.contains(id(0, 3)).unwrap());
         assert_eq!(o.ack(&[AckWatermark { epoch: 0, next_seq: 3 }]).unwrap(), 0);
-        assert_eq!(o.ack(&[AckWatermark { epoch: 0, next_seq: 5 }, AckWatermark { epoch: 2, next_seq: 1 }]).unwrap(), 3);
+        assert_eq!(
+            o.ack(&[AckWatermark { epoch: 0, next_seq: 5 }, AckWatermark { epoch: 2, next_seq: 1 }]).unwrap(),
+            3
+        );
         assert_eq!(o.pending().unwrap(), Pending { keyframes: 0, bytes: 0, oldest: None });
         // Numbering continues after everything was acknowledged.
         assert!(o.push(id(2, 0), 2.0, b"x", 0).is_err());

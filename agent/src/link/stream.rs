@@ -110,7 +110,10 @@ pub fn run(args: &StreamArgs) -> anyhow::Result<()> {
         _ => 0,
     };
     if first > 0 {
-        println!("af-agent stream: robot {id} resumes at seq {first} ({} waiting in the outbox)", link.status().pending.keyframes);
+        println!(
+            "af-agent stream: robot {id} resumes at seq {first} ({} waiting in the outbox)",
+            link.status().pending.keyframes
+        );
     }
     let start = Instant::now();
     let period = if args.rate > 0.0 { Some(Duration::from_secs_f64(1.0 / args.rate)) } else { None };

@@ -116,14 +116,7 @@ impl World {
             height: 0.8 + 0.5 * r.random::<f64>(),
             sweep: 0.25 + 0.2 * r.random::<f64>(),
         };
-        SyntheticRobot {
-            world: self,
-            id: robot.to_string(),
-            hash: h,
-            features,
-            path,
-            odom: Vec::new(),
-        }
+        SyntheticRobot { world: self, id: robot.to_string(), hash: h, features, path, odom: Vec::new() }
     }
 }
 
@@ -356,9 +349,11 @@ mod tests {
         for f in &k5.keyframe.features[..k5.matched] {
             let Some(p) = f.point_cam(&cam) else { continue };
             let p_world = k5.t_world_cam * Point3::from(p);
+            // Five standard deviations of the depth noise, plus the pixel noise and quantisation.
+            let tol = 5.0 * 0.0015 * p.z * p.z + 0.01;
             let on_surface = [p_world.x, p_world.x - 12.0, p_world.y, p_world.y - 9.0, p_world.z, p_world.z - 3.0]
                 .iter()
-                .any(|d| d.abs() < 0.12);
+                .any(|d| d.abs() < tol);
             assert!(on_surface, "{p_world:?}");
             checked += 1;
         }
@@ -369,7 +364,10 @@ mod tests {
         // The edge is consistent with the poses.
         let k6 = a.keyframe(6).keyframe;
         let e = k6.odometry.unwrap();
-        assert!(((k5.keyframe.t_odom_cam * e.t_prev_cur).translation.vector - k6.t_odom_cam.translation.vector).norm() < 1e-9);
+        assert!(
+            ((k5.keyframe.t_odom_cam * e.t_prev_cur).translation.vector - k6.t_odom_cam.translation.vector).norm()
+                < 1e-9
+        );
         // The robot moves STEP_M between keyframes.
         let step = (a.t_world_cam(6).translation.vector - a.t_world_cam(5).translation.vector).norm();
         assert!((step - STEP_M).abs() < 0.05, "{step}");

@@ -25,6 +25,9 @@
 //!
 //! Bins that are not speech in a frame are not touched (their Rbar is kept as is, no scaling), as in the reference.
 
+// Lane loops index several arrays with the same lane number; that form is what the vectoriser wants.
+#![allow(clippy::needless_range_loop)]
+
 use rustfft::num_complex::Complex64;
 
 use crate::simd::{Isa, PORTABLE_FMA, madd};
@@ -394,9 +397,7 @@ fn group_generic<const FMA: bool>(a: GroupArgs<'_>) {
     // Linv = L^{-1}, lower triangular.
     let mut linv = [C8::default(); MAX_MICS * MAX_MICS];
     for jj in 0..mics {
-        let mut d = C8::default();
-        d.re = dinv[jj];
-        linv[jj * mics + jj] = d;
+        linv[jj * mics + jj] = C8 { re: dinv[jj], ..C8::default() };
         for ii in jj + 1..mics {
             // Linv[i][j] = -(sum_{k=j}^{i-1} L[i][k] Linv[k][j]) / L[i][i]
             let mut acc = C8::default();
@@ -509,8 +510,9 @@ fn inv_sqrt_pivot(pivot: &[f64; LANES], diag0: &[f64; LANES]) -> [f64; LANES] {
 pub const MAX_TAPS: usize = 16;
 const MAX_N: usize = MAX_MICS * MAX_TAPS;
 
-/// The direct form of the reference: full-storage P per bin, one Sherman-Morrison step per pair regressor.
-/// Kept to validate `CtfBank` and as the benchmark baseline.
+/// The direct form of the reference: full-storage P per bin, one Sherman-Morrison step per pair regressor,
+/// visiting only the 2Q non-zeros of x (about 4.9k complex multiply-adds per bin and pair). Kept to validate
+/// `CtfBank` and as the benchmark baseline.
 pub struct DirectRls {
     mics: usize,
     taps: usize,
@@ -546,25 +548,28 @@ impl DirectRls {
                     self.x[i * q + t] = phi[j * q + t];
                     self.x[j * q + t] = -phi[i * q + t];
                 }
-                // g = P conj(x); g /= 1 + x^T g; P -= g (x^T P).
+                // g = P conj(x); g /= 1 + x^T g; P -= g (x^T P). Only the 2Q non-zeros of x are visited.
+                let nz = |t: usize| if t < q { i * q + t } else { j * q + t - q };
                 for r in 0..n {
                     let mut acc = Complex64::default();
-                    for c in 0..n {
+                    for t in 0..2 * q {
+                        let c = nz(t);
                         acc += self.p[r * n + c] * self.x[c].conj();
                     }
                     self.g[r] = acc;
                 }
                 let mut den = Complex64::new(1.0, 0.0);
-                for c in 0..n {
+                for t in 0..2 * q {
+                    let c = nz(t);
                     den += self.x[c] * self.g[c];
                 }
                 self.g.iter_mut().for_each(|v| *v /= den);
-                for c in 0..n {
-                    let mut acc = Complex64::default();
-                    for r in 0..n {
-                        acc += self.x[r] * self.p[r * n + c];
+                self.xtp.iter_mut().for_each(|v| *v = Complex64::default());
+                for t in 0..2 * q {
+                    let r = nz(t);
+                    for c in 0..n {
+                        self.xtp[c] += self.x[r] * self.p[r * n + c];
                     }
-                    self.xtp[c] = acc;
                 }
                 for r in 0..n {
                     for c in 0..n {
@@ -646,8 +651,8 @@ mod tests {
                 blocks[k] = Some(direct[k].update(&phi));
             }
             bank.update();
-            for k in 0..bins {
-                match &blocks[k] {
+            for (k, block) in blocks.iter().enumerate() {
+                match block {
                     None => assert!(bank.first_tap_block(k).is_none()),
                     Some(want) => {
                         let got = bank.first_tap_block(k).unwrap();

@@ -1,20 +1,21 @@
 use std::path::PathBuf;
 
 /// Everything af-ssl can fail on. Input problems (geometry, configuration, audio files, sample counts) are
-/// reported here and never panic.
+/// reported here and never panic. Underlying I/O, TOML and WAV errors are kept as `source()`, not repeated in
+/// the message.
 #[derive(Debug, thiserror::Error)]
 pub enum SslError {
     #[error("invalid array geometry: {0}")]
     Geometry(String),
     #[error("invalid SSL configuration: {0}")]
     Config(String),
-    #[error("cannot parse SSL configuration {path}: {source}")]
+    #[error("cannot parse SSL configuration {path}")]
     ConfigParse {
         path: PathBuf,
         #[source]
         source: toml::de::Error,
     },
-    #[error("cannot read {path}: {source}")]
+    #[error("cannot read {path}")]
     Io {
         path: PathBuf,
         #[source]
@@ -28,7 +29,7 @@ pub enum SslError {
     RaggedPlanar { first: usize, other: usize },
     #[error("audio sample rate {got} Hz does not match the localiser's {expected} Hz; resample first")]
     SampleRateMismatch { expected: u32, got: u32 },
-    #[error("cannot read WAV {path}: {source}")]
+    #[error("cannot read WAV {path}")]
     Wav {
         path: PathBuf,
         #[source]

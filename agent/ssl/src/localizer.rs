@@ -200,6 +200,8 @@ impl Localizer {
             return Err(SslError::RaggedPlanar { first: len, other: c.len() });
         }
         let mut n = 0;
+        // One multi-channel sample at a time across all channels (the closure reads channel c at time t).
+        #[allow(clippy::needless_range_loop)]
         for t in 0..len {
             if self.stft.push_sample(|c| channels[c][t].to_f64()) {
                 self.process_frame();

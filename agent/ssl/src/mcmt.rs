@@ -89,12 +89,12 @@ mod tests {
     #[test]
     fn erlang_cdf_matches_closed_forms() {
         // Shape 1 is the exponential distribution with unit mean.
-        for x in [0.1, 0.5, 1.0, 3.0] {
-            assert!((erlang_cdf(1, x) - (1.0 - (-x as f64).exp())).abs() < 1e-14);
+        for x in [0.1f64, 0.5, 1.0, 3.0] {
+            assert!((erlang_cdf(1, x) - (1.0 - (-x).exp())).abs() < 1e-14);
         }
         // Shape 2, rate 2: 1 - e^{-2x}(1 + 2x).
-        for x in [0.1, 0.5, 1.0, 3.0] {
-            let want = 1.0 - (-2.0 * x as f64).exp() * (1.0 + 2.0 * x);
+        for x in [0.1f64, 0.5, 1.0, 3.0] {
+            let want = 1.0 - (-2.0 * x).exp() * (1.0 + 2.0 * x);
             assert!((erlang_cdf(2, x) - want).abs() < 1e-14);
         }
         assert!(erlang_cdf(25, 40.0) == 1.0);

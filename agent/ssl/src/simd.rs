@@ -52,8 +52,8 @@ pub(crate) fn madd<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
 #[inline(always)]
 pub(crate) fn exp_nonpos<const FMA: bool>(x: f64) -> f64 {
     const SHIFT: f64 = 6_755_399_441_055_744.0; // 1.5 * 2^52: adding it rounds to an integer in the low bits
-    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_6e-10;
     let x = if x < -700.0 { -700.0 } else { x };
     let kf = madd::<FMA>(x, std::f64::consts::LOG2_E, SHIFT);
     let k = kf - SHIFT;
@@ -81,8 +81,8 @@ pub(crate) fn exp_nonpos<const FMA: bool>(x: f64) -> f64 {
 #[inline(always)]
 pub(crate) fn exp_nonpos8<const FMA: bool>(x: [f64; 8]) -> [f64; 8] {
     const SHIFT: f64 = 6_755_399_441_055_744.0;
-    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    const LN2_HI: f64 = 6.931_471_803_691_238e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_6e-10;
     const C: [f64; 12] = [
         1.0 / 39_916_800.0,
         1.0 / 3_628_800.0,

@@ -94,6 +94,7 @@ impl SrpPhat {
             return Err(SslError::RaggedPlanar { first: len, other: c.len() });
         }
         let mut n = 0;
+        #[allow(clippy::needless_range_loop)]
         for t in 0..len {
             if self.stft.push_sample(|c| channels[c][t].to_f64()) {
                 self.process();

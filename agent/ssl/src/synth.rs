@@ -217,7 +217,7 @@ pub fn broadband_bench_signal(geometry: &ArrayGeometry, seconds: f64, fs: f64, c
     let lead = (0.4 * fs) as usize;
     let (period, gap) = ((2.7 * fs) as usize, (0.2 * fs) as usize);
     for (t, v) in src.iter_mut().enumerate() {
-        if t < lead || (t >= lead && (t - lead) % period >= period - gap) {
+        if t < lead || (t - lead) % period >= period - gap {
             *v = 0.0;
         }
     }
@@ -237,9 +237,9 @@ mod tests {
         let pulse = |t: f64| (-((t - 200.0) / 6.0).powi(2)).exp();
         let x: Vec<f64> = (0..n).map(|t| pulse(t as f64)).collect();
         let y = fractional_delays(&x, &[2.37, -1.5]);
-        for t in 0..n {
-            assert!((y[0][t] - pulse(t as f64 - 2.37)).abs() < 1e-9);
-            assert!((y[1][t] - pulse(t as f64 + 1.5)).abs() < 1e-9);
+        for (t, (a, b)) in y[0].iter().zip(&y[1]).enumerate() {
+            assert!((a - pulse(t as f64 - 2.37)).abs() < 1e-9);
+            assert!((b - pulse(t as f64 + 1.5)).abs() < 1e-9);
         }
     }
 

@@ -100,8 +100,7 @@ fn bad_input_is_rejected() {
     let b = [0.0f64; 9];
     assert!(matches!(loc.push_planar(&[&a[..], &a[..]], |_| {}), Err(SslError::ChannelMismatch { expected: 3, got: 2 })));
     assert!(matches!(loc.push_planar(&[&a[..], &a[..], &b[..]], |_| {}), Err(SslError::RaggedPlanar { .. })));
-    let mut cfg = SslConfig::default();
-    cfg.ctf_taps = 40;
+    let cfg = SslConfig { ctf_taps: 40, ..SslConfig::default() };
     assert!(Localizer::new(ArrayGeometry::centre_and_ring(6, 0.04, 90.0).unwrap(), cfg).is_err());
 }
 

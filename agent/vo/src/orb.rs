@@ -2,10 +2,10 @@
 //!
 //! Plain OpenCV ORB keeps the strongest corners of the whole image, so features pile up on the few most
 //! textured objects; tracking then depends on them (worse still when they are the moving ones). As ORB-SLAM
-//! does, each pyramid level gets its share of the features (a geometric series over the levels), corners
-//! are found with OpenCV's FAST at a low threshold, and every level is cut into cells: a cell keeps only its
-//! strong corners when it has any (the weak ones count only in poorly textured cells), and the cells hand
-//! out their corners round-robin, best first, so every cell contributes before any contributes twice.
+//! does, each pyramid level gets its share of the features (a geometric series over the levels) and is cut
+//! into cells. OpenCV's FAST runs over the level at the strong threshold, then at the weak threshold inside
+//! the cells that got no corner (poorly textured ones); the cells hand out their corners round-robin, best
+//! first, so every cell contributes before any contributes twice.
 //! Orientation is the intensity centroid of the circular patch; descriptors are OpenCV's rotated BRIEF,
 //! computed on each level image.
 //!
@@ -205,7 +205,6 @@ impl OrbExtractor {
         }
         let img = &self.pyramid[level];
         let (lw, lh) = (img.cols(), img.rows());
-        features2d::fast(img, &mut self.corners, self.cfg.fast_min_threshold, true)?;
         let (rx, ry) = self.ratio[level];
         let inner_w = (lw - 2 * EDGE - 2).max(1) as f64;
         let inner_h = (lh - 2 * EDGE - 2).max(1) as f64;
@@ -213,30 +212,72 @@ impl OrbExtractor {
         let cell = (inner_w * inner_h / want as f64).sqrt().max(8.0);
         let ncx = (inner_w / cell).ceil().max(1.0) as usize;
         let ncy = (inner_h / cell).ceil().max(1.0) as usize;
-        let mut cands: Vec<Candidate> = Vec::with_capacity(self.corners.len());
-        let mut cell_max = vec![0f32; ncx * ncy];
-        for kp in self.corners.iter() {
-            let p = kp.pt();
-            let (x, y) = (p.x.round() as i32, p.y.round() as i32);
+        let mut cands: Vec<Candidate> = Vec::new();
+        let mut filled = vec![false; ncx * ncy];
+        let (width, height) = (self.width, self.height);
+        // Keeps a corner (level coordinates) that is inside the border and outside the mask.
+        let take = |x: i32, y: i32, response: f32, cands: &mut Vec<Candidate>, filled: &mut [bool]| {
             if x < EDGE + 1 || y < EDGE + 1 || x >= lw - EDGE - 1 || y >= lh - EDGE - 1 {
-                continue;
+                return;
             }
             if let Some(m) = mask {
-                let u0 = (to_full(x as f64, rx).round().max(0.0) as usize).min(self.width - 1);
-                let v0 = (to_full(y as f64, ry).round().max(0.0) as usize).min(self.height - 1);
-                if m[v0 * self.width + u0] != 0 {
-                    continue;
+                let u0 = (to_full(x as f64, rx).round().max(0.0) as usize).min(width - 1);
+                let v0 = (to_full(y as f64, ry).round().max(0.0) as usize).min(height - 1);
+                if m[v0 * width + u0] != 0 {
+                    return;
                 }
             }
             let cx = (((x - EDGE - 1) as f64 / cell) as usize).min(ncx - 1);
             let cy = (((y - EDGE - 1) as f64 / cell) as usize).min(ncy - 1);
-            let c = (cy * ncx + cx) as u32;
-            let r = kp.response();
-            cell_max[c as usize] = cell_max[c as usize].max(r);
-            cands.push(Candidate { x, y, response: r, cell: c });
+            let c = cy * ncx + cx;
+            filled[c] = true;
+            cands.push(Candidate { x, y, response, cell: c as u32 });
+        };
+        // Strong corners over the whole level first; then, as ORB-SLAM does, the weak threshold only inside
+        // the cells left empty (poorly textured ones), which is much cheaper than a weak pass everywhere.
+        features2d::fast(img, &mut self.corners, self.cfg.fast_threshold, true)?;
+        for kp in self.corners.iter() {
+            let p = kp.pt();
+            take(p.x.round() as i32, p.y.round() as i32, kp.response(), &mut cands, &mut filled);
         }
-        let strong = self.cfg.fast_threshold as f32;
-        cands.retain(|c| c.response >= strong || cell_max[c.cell as usize] < strong);
+        if self.cfg.fast_min_threshold < self.cfg.fast_threshold {
+            // Runs of consecutive empty cells along each row of cells become one FAST call each: tiny ROIs
+            // cost more in call overhead than they save.
+            let strong_filled = filled.clone();
+            for cy in 0..ncy {
+                let mut cx = 0;
+                while cx < ncx {
+                    if strong_filled[cy * ncx + cx] {
+                        cx += 1;
+                        continue;
+                    }
+                    let start = cx;
+                    while cx < ncx && !strong_filled[cy * ncx + cx] {
+                        cx += 1;
+                    }
+                    // The run plus the 3-pixel radius of the FAST circle, clipped to the level.
+                    let x0 = (EDGE + 1 + (start as f64 * cell) as i32 - 3).max(0);
+                    let y0 = (EDGE + 1 + (cy as f64 * cell) as i32 - 3).max(0);
+                    let x1 = (EDGE + 1 + (cx as f64 * cell).ceil() as i32 + 3).min(lw);
+                    let y1 = (EDGE + 1 + ((cy + 1) as f64 * cell).ceil() as i32 + 3).min(lh);
+                    if x1 - x0 < 8 || y1 - y0 < 8 {
+                        continue;
+                    }
+                    let roi = Mat::roi(img, core::Rect::new(x0, y0, x1 - x0, y1 - y0))?;
+                    features2d::fast(&roi, &mut self.corners, self.cfg.fast_min_threshold, true)?;
+                    for kp in self.corners.iter() {
+                        let p = kp.pt();
+                        let (x, y) = (p.x.round() as i32 + x0, p.y.round() as i32 + y0);
+                        // Only the run's own cells: the margins belong to the neighbours.
+                        let ccx = (((x - EDGE - 1).max(0) as f64 / cell) as usize).min(ncx - 1);
+                        let ccy = (((y - EDGE - 1).max(0) as f64 / cell) as usize).min(ncy - 1);
+                        if ccy == cy && (start..cx).contains(&ccx) {
+                            take(x, y, kp.response(), &mut cands, &mut filled);
+                        }
+                    }
+                }
+            }
+        }
         if cands.len() > want {
             // Rank of each corner inside its cell, best first; then all rank-0 corners, all rank-1, ...
             cands.sort_unstable_by(|a, b| a.cell.cmp(&b.cell).then(b.response.total_cmp(&a.response)));

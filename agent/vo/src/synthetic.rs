@@ -124,10 +124,10 @@ impl Scene {
 /// octaves from 6 cm to 80 cm, each octave's lattice rotated differently so that no straight edges line up.
 /// Smooth noise keeps corners stable from frame to frame (blocky textures alias and flicker).
 fn texture(seed: u64, s: f64, r: f64) -> u8 {
-    const OCTAVES: [(f64, f64, f64); 4] = [(0.06, 0.0, 0.3), (0.15, 0.7, 0.3), (0.35, 1.9, 0.25), (0.8, 2.6, 0.15)];
+    // (cell size m, cos and sin of the lattice rotation (0, 0.7, 1.9 and 2.6 rad), weight).
+    const OCTAVES: [(f64, f64, f64, f64); 4] = [(0.06, 1.0, 0.0, 0.3), (0.15, 0.7648421872844885, 0.644217687237691, 0.3), (0.35, -0.32328956686350335, 0.9463000876874145, 0.25), (0.8, -0.8568887533689473, 0.5155013718214642, 0.15)];
     let mut v = 0.0;
-    for (k, &(cell, angle, weight)) in OCTAVES.iter().enumerate() {
-        let (sn, cs) = (angle as f64).sin_cos();
+    for (k, &(cell, cs, sn, weight)) in OCTAVES.iter().enumerate() {
         let x = (cs * s - sn * r) / cell;
         let y = (sn * s + cs * r) / cell;
         let (x0, y0) = (x.floor(), y.floor());

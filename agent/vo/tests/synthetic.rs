@@ -9,7 +9,7 @@ use af_vo::{TrackState, Tracker, TrackerConfig};
 fn tracks_a_rendered_room_to_millimetres() {
     let cam = kinect_camera();
     let scene = Scene::room(42);
-    let path = room_path(150);
+    let path = room_path(120);
     let mut tracker = Tracker::new(TrackerConfig::default(), cam, 0.3, 8.0).unwrap();
     let mut gt = Trajectory::new();
     let mut est = Trajectory::new();

@@ -11,7 +11,11 @@ use af_graph::load::{AnyGraph, load};
 use af_graph::{GraphPose, Optimizer, OptimizerOptions, PoseGraph};
 use criterion::{Criterion, criterion_group, criterion_main};
 
-fn bench_graph<P: GraphPose<D>, const D: usize>(c: &mut Criterion, name: &str, graph: &PoseGraph<P, D>) {
+fn bench_graph<P: GraphPose<D>, const D: usize>(
+    c: &mut Criterion,
+    name: &str,
+    graph: &PoseGraph<P, D>,
+) {
     let options = OptimizerOptions::default();
     c.bench_function(&format!("lm/{name}"), |b| {
         b.iter(|| {
@@ -30,8 +34,16 @@ fn bench_graph<P: GraphPose<D>, const D: usize>(c: &mut Criterion, name: &str, g
 }
 
 fn benchmarks(c: &mut Criterion) {
-    for name in ["sphere2500", "parking-garage", "M3500", "intel", "smallGrid3D"] {
-        let Some(path) = af_common::data::data_path(format!("posegraph/{name}.g2o")) else { continue };
+    for name in [
+        "sphere2500",
+        "parking-garage",
+        "M3500",
+        "intel",
+        "smallGrid3D",
+    ] {
+        let Some(path) = af_common::data::data_path(format!("posegraph/{name}.g2o")) else {
+            continue;
+        };
         match load(&path).expect("benchmark graph loads").graph {
             AnyGraph::Se3(g) => bench_graph(c, name, &g),
             AnyGraph::Se2(g) => bench_graph(c, name, &g),

@@ -32,13 +32,22 @@ pub struct GncOptions {
     pub max_outer_iterations: usize,
     /// Linearisations per weighted least-squares solve inside the loop (warm-started, so few are needed).
     pub inner_iterations: usize,
+    /// Relative cost decrease that ends an inner solve early.
+    pub inner_relative_decrease: f64,
     /// Weights within this distance of 0 or 1 count as binary (the convergence test).
     pub weight_tolerance: f64,
 }
 
 impl Default for GncOptions {
     fn default() -> Self {
-        Self { threshold: None, mu_factor: 1.4, max_outer_iterations: 100, inner_iterations: 10, weight_tolerance: 1e-4 }
+        Self {
+            threshold: None,
+            mu_factor: 1.4,
+            max_outer_iterations: 100,
+            inner_iterations: 5,
+            inner_relative_decrease: 1e-3,
+            weight_tolerance: 1e-4,
+        }
     }
 }
 
@@ -79,57 +88,90 @@ impl<const D: usize> Optimizer<D> {
         graph: &mut PoseGraph<P, D>,
         gnc: &GncOptions,
     ) -> Result<GncReport, GraphError> {
-        let c2 = gnc.threshold.or_else(|| chi2_quantile(D, 0.99)).unwrap_or(D as f64 * 3.0);
+        let c2 = gnc
+            .threshold
+            .or_else(|| chi2_quantile(D, 0.99))
+            .unwrap_or(D as f64 * 3.0);
+        // Inner solves are warm-started and the weights change after each, so they stop early; the final solve,
+        // with the outliers removed, runs to the caller's tolerances.
+        let saved = self.options;
+        self.options.max_iterations = gnc.inner_iterations.max(1);
+        self.options.relative_decrease = self
+            .options
+            .relative_decrease
+            .max(gnc.inner_relative_decrease);
+        let graduated = self.graduate(graph, gnc, c2);
+        self.options = saved;
+        let (mut weights, initial, mut iterations, outer_iterations, converged) = graduated?;
+        let candidates: Vec<usize> = (0..graph.num_edges())
+            .filter(|&k| !graph.edges()[k].known_inlier)
+            .collect();
+        for &k in &candidates {
+            weights[k] = if weights[k] >= 0.5 { 1.0 } else { 0.0 };
+        }
+        let last = self.optimize_weighted(graph, Some(&weights))?;
+        iterations += last.iterations;
+        let rejected = candidates
+            .into_iter()
+            .filter(|&k| weights[k] == 0.0)
+            .collect();
+        Ok(GncReport {
+            weights,
+            rejected,
+            threshold: c2,
+            outer_iterations,
+            iterations,
+            converged,
+            initial,
+            last,
+        })
+    }
+
+    /// The GNC loop: least-squares start, then weight updates with growing `mu` until the weights are binary.
+    /// Returns the weights, the start's report, linearisations, outer iterations and convergence.
+    fn graduate<P: GraphPose<D>>(
+        &mut self,
+        graph: &mut PoseGraph<P, D>,
+        gnc: &GncOptions,
+        c2: f64,
+    ) -> Result<(Vec<f64>, Report, usize, usize, bool), GraphError> {
         let model = self.options.error_model;
         let m = graph.num_edges();
         let candidates: Vec<usize> = (0..m).filter(|&k| !graph.edges()[k].known_inlier).collect();
         let mut weights = vec![1.0; m];
-        // The least-squares start only has to rank residuals: a few iterations suffice (with gross outliers
-        // least squares converges slowly, and its optimum is not worth reaching).
-        let full = self.options.max_iterations;
-        self.options.max_iterations = gnc.inner_iterations.max(1);
-        let initial = self.optimize_weighted(graph, Some(&weights));
-        self.options.max_iterations = full;
-        let initial = initial?;
+        // The least-squares start only has to rank residuals (with gross outliers least squares converges
+        // slowly, and its optimum is not worth reaching).
+        let initial = self.optimize_weighted(graph, Some(&weights))?;
         let mut iterations = initial.iterations;
-        let chi2 = |g: &PoseGraph<P, D>, k: usize| g.edge_chi2(k, model);
-        let s_max = candidates.iter().map(|&k| chi2(graph, k)).fold(0.0f64, f64::max);
-        let mut outer = 0;
-        let mut converged = true;
-        if s_max > c2 {
-            converged = false;
-            let mut mu = c2 / (2.0 * s_max - c2);
-            self.options.max_iterations = gnc.inner_iterations.max(1);
-            let result = (|| {
-                while outer < gnc.max_outer_iterations {
-                    outer += 1;
-                    for &k in &candidates {
-                        weights[k] = tls_weight(chi2(graph, k), mu, c2);
-                    }
-                    let r = self.optimize_weighted(graph, Some(&weights))?;
-                    iterations += r.iterations;
-                    let binary = candidates.iter().all(|&k| {
-                        let w = tls_weight(chi2(graph, k), mu, c2);
-                        w <= gnc.weight_tolerance || w >= 1.0 - gnc.weight_tolerance
-                    });
-                    if binary {
-                        converged = true;
-                        break;
-                    }
-                    mu *= gnc.mu_factor;
-                }
-                Ok::<(), GraphError>(())
-            })();
-            self.options.max_iterations = full;
-            result?;
-            for &k in &candidates {
-                weights[k] = if weights[k] >= 0.5 { 1.0 } else { 0.0 };
-            }
+        let s_max = candidates
+            .iter()
+            .map(|&k| graph.edge_chi2(k, model))
+            .fold(0.0f64, f64::max);
+        if s_max <= c2 {
+            return Ok((weights, initial, iterations, 0, true));
         }
-        let last = self.optimize_weighted(graph, Some(&weights))?;
-        iterations += last.iterations;
-        let rejected = candidates.iter().copied().filter(|&k| weights[k] == 0.0).collect();
-        Ok(GncReport { weights, rejected, threshold: c2, outer_iterations: outer, iterations, converged, initial, last })
+        let mut mu = c2 / (2.0 * s_max - c2);
+        for outer in 1..=gnc.max_outer_iterations {
+            for &k in &candidates {
+                weights[k] = tls_weight(graph.edge_chi2(k, model), mu, c2);
+            }
+            iterations += self.optimize_weighted(graph, Some(&weights))?.iterations;
+            let binary = candidates.iter().all(|&k| {
+                let w = tls_weight(graph.edge_chi2(k, model), mu, c2);
+                w <= gnc.weight_tolerance || w >= 1.0 - gnc.weight_tolerance
+            });
+            if binary {
+                return Ok((weights, initial, iterations, outer, true));
+            }
+            mu *= gnc.mu_factor;
+        }
+        Ok((
+            weights,
+            initial,
+            iterations,
+            gnc.max_outer_iterations,
+            false,
+        ))
     }
 }
 

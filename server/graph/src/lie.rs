@@ -3,12 +3,14 @@
 //! Tangent vectors are ordered translation first, then rotation, as g2o orders information matrices, so file
 //! information matrices are used unchanged. A pose is updated on the right with the group exponential,
 //! `X <- X * Exp([rho; phi])` (as GTSAM does: large steps follow screw motions, which converges in fewer
-//! iterations on big graphs than updating rotation and translation separately). The edge error of `i -> j` with measurement `Z = T_i_j` is a function of
+//! iterations on big graphs than updating rotation and translation separately). SE(3) conventions and helpers
+//! are those of `af_common::se3`. The edge error of `i -> j` with measurement `Z = T_i_j` is a function of
 //! `E = Z^-1 * X_i^-1 * X_j` (identity when the measurement is met exactly).
 
+use af_common::se3::{self, hat};
 use nalgebra::{
-    Complex, Isometry2, Isometry3, Matrix2, Matrix3, Matrix6, SMatrix, SVector, Translation3, UnitComplex,
-    UnitQuaternion, Vector2, Vector3, Vector6,
+    Complex, Isometry2, Isometry3, Matrix2, Matrix3, Matrix6, SMatrix, SVector, UnitComplex,
+    UnitQuaternion, Vector2, Vector6,
 };
 
 /// How an edge error is computed from `E = Z^-1 X_i^-1 X_j`.
@@ -24,7 +26,9 @@ pub enum ErrorModel {
 }
 
 /// A pose type the optimiser can work with; `D` is the tangent dimension.
-pub trait GraphPose<const D: usize>: Copy + std::fmt::Debug + PartialEq + Send + Sync + 'static {
+pub trait GraphPose<const D: usize>:
+    Copy + std::fmt::Debug + PartialEq + Send + Sync + 'static
+{
     fn identity() -> Self;
     /// `self * other`.
     fn compose(&self, other: &Self) -> Self;
@@ -62,24 +66,10 @@ impl<const D: usize> Linearization<D> {
     }
 }
 
-fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
-    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
-}
-
-/// Rotation vector of a unit quaternion, plus the quaternion's `w >= 0` representative (needed by the
-/// Jacobians, which use the half-angle terms).
-fn so3_log(q: &UnitQuaternion<f64>) -> (Vector3<f64>, f64, Vector3<f64>) {
-    let q = q.quaternion();
-    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
-    let n = v.norm();
-    // theta/2 = atan2(n, w); the series avoids 0/0 for tiny rotations.
-    let scale = if n < 1e-8 { 2.0 / w * (1.0 - n * n / (3.0 * w * w)) } else { 2.0 * n.atan2(w) / n };
-    (v * scale, w, v)
-}
-
-/// Coefficients `c` and `c'(theta)/theta` of `J^-1 = I -/+ phi^/2 + c phi^ phi^` (SO(3) left/right Jacobian
-/// inverses), from the angle and the half-angle cosine and sine of the rotation.
-fn jacobian_inverse_coefficients(theta: f64, half_cos: f64, half_sin: f64) -> (f64, f64) {
+/// Coefficients `c` and `c'(theta) / theta` of `J^-1 = I -/+ phi^ / 2 + c phi^ phi^` (SO(3) left/right
+/// Jacobian inverses, `c = 1 / theta^2 - cot(theta / 2) / (2 theta)`). The derivative is what the Jacobian of
+/// the SE(3) logarithm's translation part needs.
+fn jacobian_inverse_coefficients(theta: f64) -> (f64, f64) {
     if theta < 0.05 {
         let t2 = theta * theta;
         (
@@ -87,44 +77,14 @@ fn jacobian_inverse_coefficients(theta: f64, half_cos: f64, half_sin: f64) -> (f
             1.0 / 360.0 + t2 / 7560.0 + t2 * t2 / 201600.0,
         )
     } else {
+        let (half_sin, half_cos) = (0.5 * theta).sin_cos();
         let cot_half = half_cos / half_sin;
         let c = 1.0 / (theta * theta) - cot_half / (2.0 * theta);
-        let dc = -2.0 / theta.powi(3) + cot_half / (2.0 * theta * theta) + 1.0 / (4.0 * theta * half_sin * half_sin);
+        let dc = -2.0 / theta.powi(3)
+            + cot_half / (2.0 * theta * theta)
+            + 1.0 / (4.0 * theta * half_sin * half_sin);
         (c, dc / theta)
     }
-}
-
-/// Adjoint of an SE(3) pose in (translation, rotation) ordering: `T Exp(xi) T^-1 = Exp(Ad_T xi)`.
-fn adjoint3(t: &Isometry3<f64>) -> Matrix6<f64> {
-    let r = t.rotation.to_rotation_matrix().into_inner();
-    let mut ad = Matrix6::zeros();
-    ad.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
-    ad.fixed_view_mut::<3, 3>(0, 3).copy_from(&(skew(&t.translation.vector) * r));
-    ad.fixed_view_mut::<3, 3>(3, 3).copy_from(&r);
-    ad
-}
-
-/// SE(3) exponential of `[rho; phi]`: rotation `Exp(phi)`, translation `Jl(phi) rho`.
-fn se3_exp(delta: &Vector6<f64>) -> Isometry3<f64> {
-    let rho = Vector3::new(delta[0], delta[1], delta[2]);
-    let phi = Vector3::new(delta[3], delta[4], delta[5]);
-    let theta2 = phi.norm_squared();
-    // Jl(phi) = I + b phi^ + c phi^ phi^ with b = (1 - cos)/theta^2, c = (theta - sin)/theta^3.
-    let (b, c) = if theta2 < 1e-8 {
-        (0.5 - theta2 / 24.0, 1.0 / 6.0 - theta2 / 120.0)
-    } else {
-        let theta = theta2.sqrt();
-        ((1.0 - theta.cos()) / theta2, (theta - theta.sin()) / (theta2 * theta))
-    };
-    let pxr = phi.cross(&rho);
-    let t = rho + b * pxr + c * phi.cross(&pxr);
-    Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(phi))
-}
-
-/// The translation part `rho = Jl(phi)^-1 t` of `Log(E)`.
-fn se3_log_translation(t: &Vector3<f64>, phi: &Vector3<f64>, c: f64) -> Vector3<f64> {
-    let pxt = phi.cross(t);
-    t - 0.5 * pxt + c * phi.cross(&pxt)
 }
 
 impl GraphPose<6> for Isometry3<f64> {
@@ -141,7 +101,7 @@ impl GraphPose<6> for Isometry3<f64> {
     }
 
     fn retract(&self, delta: &Vector6<f64>) -> Self {
-        let mut x = self * se3_exp(delta);
+        let mut x = self * se3::se3_exp(delta);
         // Keep the quaternion unit length over many updates.
         x.rotation = UnitQuaternion::new_normalize(x.rotation.into_inner());
         x
@@ -150,12 +110,7 @@ impl GraphPose<6> for Isometry3<f64> {
     fn error(model: ErrorModel, z_inv: &Self, x_i: &Self, x_j: &Self) -> Vector6<f64> {
         let e = z_inv * (x_i.inv_mul(x_j));
         match model {
-            ErrorModel::Geodesic => {
-                let (phi, w, v) = so3_log(&e.rotation);
-                let (c, _) = jacobian_inverse_coefficients(phi.norm(), w, v.norm());
-                let rho = se3_log_translation(&e.translation.vector, &phi, c);
-                Vector6::new(rho.x, rho.y, rho.z, phi.x, phi.y, phi.z)
-            }
+            ErrorModel::Geodesic => se3::se3_log(&e),
             ErrorModel::G2o => {
                 let q = e.rotation.quaternion();
                 let s = if q.w < 0.0 { -1.0 } else { 1.0 };
@@ -173,21 +128,25 @@ impl GraphPose<6> for Isometry3<f64> {
         let mut jac_e = Matrix6::zeros();
         let err = match model {
             ErrorModel::Geodesic => {
-                let (phi, w, v) = so3_log(&e.rotation);
-                let theta = phi.norm();
-                let (c, dc) = jacobian_inverse_coefficients(theta, w, v.norm());
-                let phi_x = skew(&phi);
+                let phi = se3::so3_log(&e.rotation);
+                let (c, dc) = jacobian_inverse_coefficients(phi.norm());
+                let phi_x = hat(&phi);
                 let phi_x2 = phi_x * phi_x;
                 let jl_inv = Matrix3::identity() - 0.5 * phi_x + c * phi_x2;
                 let jr_inv = Matrix3::identity() + 0.5 * phi_x + c * phi_x2;
-                let rho = se3_log_translation(&t_e, &phi, c);
+                let rho = jl_inv * t_e;
                 // d(Jl^-1(phi) t)/dphi, with Jl^-1 t = t - phi x t / 2 + c phi x (phi x t).
                 let pxpxt = phi.cross(&phi.cross(&t_e));
-                let d_rho_d_phi = 0.5 * skew(&t_e)
-                    + c * (phi * t_e.transpose() + Matrix3::identity() * phi.dot(&t_e) - 2.0 * t_e * phi.transpose())
+                let d_rho_d_phi = 0.5 * hat(&t_e)
+                    + c * (phi * t_e.transpose() + Matrix3::identity() * phi.dot(&t_e)
+                        - 2.0 * t_e * phi.transpose())
                     + dc * pxpxt * phi.transpose();
-                jac_e.fixed_view_mut::<3, 3>(0, 0).copy_from(&(jl_inv * r_e));
-                jac_e.fixed_view_mut::<3, 3>(0, 3).copy_from(&(d_rho_d_phi * jr_inv));
+                jac_e
+                    .fixed_view_mut::<3, 3>(0, 0)
+                    .copy_from(&(jl_inv * r_e));
+                jac_e
+                    .fixed_view_mut::<3, 3>(0, 3)
+                    .copy_from(&(d_rho_d_phi * jr_inv));
                 jac_e.fixed_view_mut::<3, 3>(3, 3).copy_from(&jr_inv);
                 Vector6::new(rho.x, rho.y, rho.z, phi.x, phi.y, phi.z)
             }
@@ -196,13 +155,17 @@ impl GraphPose<6> for Isometry3<f64> {
                 let s = if q.w < 0.0 { -1.0 } else { 1.0 };
                 let (w, v) = (s * q.w, s * q.imag());
                 // Vector part of q * (1, dphi/2): (w dphi + v x dphi) / 2 + v.
-                let d_v = 0.5 * (Matrix3::identity() * w + skew(&v));
+                let d_v = 0.5 * (Matrix3::identity() * w + hat(&v));
                 jac_e.fixed_view_mut::<3, 3>(0, 0).copy_from(&r_e);
                 jac_e.fixed_view_mut::<3, 3>(3, 3).copy_from(&d_v);
                 Vector6::new(t_e.x, t_e.y, t_e.z, v.x, v.y, v.z)
             }
         };
-        Linearization { error: err, jac_e, adjoint: adjoint3(&d.inverse()) }
+        Linearization {
+            error: err,
+            jac_e,
+            adjoint: se3::se3_adjoint(&d.inverse()),
+        }
     }
 }
 
@@ -286,26 +249,38 @@ impl GraphPose<3> for Isometry2<f64> {
                 let tc = Complex::new(t.x, t.y);
                 let rho = w * tc;
                 let d_rho = -dv * w * w * tc;
-                jac_e.fixed_view_mut::<2, 2>(0, 0).copy_from(&complex_matrix(w * rot));
+                jac_e
+                    .fixed_view_mut::<2, 2>(0, 0)
+                    .copy_from(&complex_matrix(w * rot));
                 jac_e[(0, 2)] = d_rho.re;
                 jac_e[(1, 2)] = d_rho.im;
                 SVector::<f64, 3>::new(rho.re, rho.im, theta)
             }
             ErrorModel::G2o => {
-                jac_e.fixed_view_mut::<2, 2>(0, 0).copy_from(&complex_matrix(rot));
+                jac_e
+                    .fixed_view_mut::<2, 2>(0, 0)
+                    .copy_from(&complex_matrix(rot));
                 SVector::<f64, 3>::new(t.x, t.y, theta)
             }
         };
-        Linearization { error: err, jac_e, adjoint: adjoint2(&d.inverse()) }
+        Linearization {
+            error: err,
+            jac_e,
+            adjoint: adjoint2(&d.inverse()),
+        }
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::{Translation3, Vector3};
 
     fn pose3(t: [f64; 3], r: [f64; 3]) -> Isometry3<f64> {
-        Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_scaled_axis(Vector3::from(r)))
+        Isometry3::from_parts(
+            Translation3::new(t[0], t[1], t[2]),
+            UnitQuaternion::from_scaled_axis(Vector3::from(r)),
+        )
     }
 
     /// Central differences of the error with respect to right perturbations, the reference for the analytic
@@ -322,9 +297,11 @@ mod tests {
         for k in 0..D {
             let mut d = SVector::<f64, D>::zeros();
             d[k] = h;
-            let col_i = (P::error(model, z_inv, &x_i.retract(&d), x_j) - P::error(model, z_inv, &x_i.retract(&-d), x_j))
+            let col_i = (P::error(model, z_inv, &x_i.retract(&d), x_j)
+                - P::error(model, z_inv, &x_i.retract(&-d), x_j))
                 / (2.0 * h);
-            let col_j = (P::error(model, z_inv, x_i, &x_j.retract(&d)) - P::error(model, z_inv, x_i, &x_j.retract(&-d)))
+            let col_j = (P::error(model, z_inv, x_i, &x_j.retract(&d))
+                - P::error(model, z_inv, x_i, &x_j.retract(&-d)))
                 / (2.0 * h);
             ji.set_column(k, &col_i);
             jj.set_column(k, &col_j);
@@ -338,11 +315,20 @@ mod tests {
             let lin = P::linearize(model, &z_inv, x_i, x_j);
             let (e, ji, jj) = (lin.error, lin.jac_i(), lin.jac_j());
             let e2 = P::error(model, &z_inv, x_i, x_j);
-            assert!((e - e2).norm() < 1e-12, "error differs between linearize and error");
+            assert!(
+                (e - e2).norm() < 1e-12,
+                "error differs between linearize and error"
+            );
             let (ni, nj) = numeric(model, &z_inv, x_i, x_j);
             let scale = 1.0 + ni.abs().max().max(nj.abs().max());
-            assert!((ji - ni).abs().max() < 1e-7 * scale, "{model:?} d/dxi\n{ji}\nnumeric\n{ni}");
-            assert!((jj - nj).abs().max() < 1e-7 * scale, "{model:?} d/dxj\n{jj}\nnumeric\n{nj}");
+            assert!(
+                (ji - ni).abs().max() < 1e-7 * scale,
+                "{model:?} d/dxi\n{ji}\nnumeric\n{ni}"
+            );
+            assert!(
+                (jj - nj).abs().max() < 1e-7 * scale,
+                "{model:?} d/dxj\n{jj}\nnumeric\n{nj}"
+            );
         }
     }
 
@@ -351,11 +337,31 @@ mod tests {
         let x_i = pose3([1.0, -2.0, 0.5], [0.3, -0.2, 0.5]);
         // Errors from large to tiny rotations, including one near pi and one below the series threshold.
         let cases = [
-            (pose3([0.3, 0.4, -0.2], [0.5, 0.1, -0.9]), [0.1, 0.2, 0.3], [0.2, -0.1, 0.4]),
-            (pose3([2.0, -1.0, 3.0], [-1.0, 2.0, 0.5]), [-0.7, 0.3, 0.2], [2.9, 0.5, 0.3]),
-            (pose3([0.1, 0.0, 0.0], [0.0, 0.0, 0.01]), [0.0, 0.0, 0.0], [0.001, -0.002, 0.0123]),
-            (pose3([0.5, 0.5, 0.5], [0.2, 0.2, 0.2]), [0.0, 0.0, 0.0], [0.2, 0.2, 0.2 + 1e-5]),
-            (pose3([1.0, 0.0, 0.0], [0.0, 0.0, 0.0]), [0.0, 0.0, 0.0], [0.03, -0.02, 0.01]),
+            (
+                pose3([0.3, 0.4, -0.2], [0.5, 0.1, -0.9]),
+                [0.1, 0.2, 0.3],
+                [0.2, -0.1, 0.4],
+            ),
+            (
+                pose3([2.0, -1.0, 3.0], [-1.0, 2.0, 0.5]),
+                [-0.7, 0.3, 0.2],
+                [2.9, 0.5, 0.3],
+            ),
+            (
+                pose3([0.1, 0.0, 0.0], [0.0, 0.0, 0.01]),
+                [0.0, 0.0, 0.0],
+                [0.001, -0.002, 0.0123],
+            ),
+            (
+                pose3([0.5, 0.5, 0.5], [0.2, 0.2, 0.2]),
+                [0.0, 0.0, 0.0],
+                [0.2, 0.2, 0.2 + 1e-5],
+            ),
+            (
+                pose3([1.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
+                [0.0, 0.0, 0.0],
+                [0.03, -0.02, 0.01],
+            ),
         ];
         for (z, dt, dr) in cases {
             // x_j chosen so that E = Z^-1 X_i^-1 X_j is the pose (dt, Exp(dr)).
@@ -367,7 +373,13 @@ mod tests {
     #[test]
     fn se2_jacobians_match_numeric_differentiation() {
         let x_i = Isometry2::new(Vector2::new(1.0, -2.0), 0.7);
-        for (dx, dy, dth) in [(0.3, -0.2, 0.4), (2.0, 1.0, 3.0), (0.1, 0.05, 1e-3), (-1.0, 0.5, -2.5), (0.2, 0.1, 0.0)] {
+        for (dx, dy, dth) in [
+            (0.3, -0.2, 0.4),
+            (2.0, 1.0, 3.0),
+            (0.1, 0.05, 1e-3),
+            (-1.0, 0.5, -2.5),
+            (0.2, 0.1, 0.0),
+        ] {
             let z = Isometry2::new(Vector2::new(0.5, 0.25), -1.2);
             let x_j = x_i * z * Isometry2::new(Vector2::new(dx, dy), dth);
             check(&z, &x_i, &x_j);
@@ -386,7 +398,13 @@ mod tests {
         let e2 = Isometry2::new(Vector2::new(1.0, 2.0), 0.7);
         let id2 = Isometry2::identity();
         let log2 = Isometry2::error(ErrorModel::Geodesic, &id2, &id2, &e2);
-        assert!((log2 - SVector::<f64, 3>::new(1.65882926, 1.56765851, 0.7)).abs().max() < 1e-8, "{log2}");
+        assert!(
+            (log2 - SVector::<f64, 3>::new(1.65882926, 1.56765851, 0.7))
+                .abs()
+                .max()
+                < 1e-8,
+            "{log2}"
+        );
     }
 
     #[test]
@@ -396,11 +414,21 @@ mod tests {
         let err = Isometry3::error(ErrorModel::G2o, &id, &id, &e);
         let half = (0.3f64 * 0.3 + 0.04 + 0.25).sqrt() / 2.0;
         let axis = Vector3::new(0.3, -0.2, 0.5).normalize() * half.sin();
-        assert!((err - Vector6::new(1.0, 2.0, -0.5, axis.x, axis.y, axis.z)).abs().max() < 1e-15);
+        assert!(
+            (err - Vector6::new(1.0, 2.0, -0.5, axis.x, axis.y, axis.z))
+                .abs()
+                .max()
+                < 1e-15
+        );
         // q and -q are the same rotation; the error picks w >= 0.
         let mut flipped = e;
         flipped.rotation = UnitQuaternion::new_unchecked(-flipped.rotation.into_inner());
-        assert!((Isometry3::error(ErrorModel::G2o, &id, &id, &flipped) - err).abs().max() < 1e-15);
+        assert!(
+            (Isometry3::error(ErrorModel::G2o, &id, &id, &flipped) - err)
+                .abs()
+                .max()
+                < 1e-15
+        );
     }
 
     #[test]
@@ -410,11 +438,16 @@ mod tests {
         // (sin 0.2, 1 - cos 0.2, 0) * 0.1 / 0.2.
         let y = x.retract(&Vector6::new(0.1, 0.0, 0.0, 0.0, 0.0, 0.2));
         let t = Vector3::new(0.2f64.sin(), 1.0 - 0.2f64.cos(), 0.0) * 0.5;
-        let expected = x * Isometry3::from_parts(Translation3::from(t), UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.2)));
+        let expected = x * Isometry3::from_parts(
+            Translation3::from(t),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.2)),
+        );
         assert!((y.to_homogeneous() - expected.to_homogeneous()).abs().max() < 1e-14);
         // The SE(2) exponential agrees with the SE(3) one on planar motions.
-        let p = Isometry2::new(Vector2::new(1.0, 2.0), 0.3).retract(&SVector::<f64, 3>::new(0.1, 0.0, 0.2));
-        let q = Isometry2::new(Vector2::new(1.0, 2.0), 0.3) * Isometry2::new(Vector2::new(t.x, t.y), 0.2);
+        let p = Isometry2::new(Vector2::new(1.0, 2.0), 0.3)
+            .retract(&SVector::<f64, 3>::new(0.1, 0.0, 0.2));
+        let q = Isometry2::new(Vector2::new(1.0, 2.0), 0.3)
+            * Isometry2::new(Vector2::new(t.x, t.y), 0.2);
         assert!((p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-14);
     }
 }

@@ -102,7 +102,11 @@ const HESSIAN_WEIGHT_FLOOR: f64 = 1e-6;
 
 impl<const D: usize> Optimizer<D> {
     pub fn new(options: OptimizerOptions) -> Self {
-        Self { options, system: None, analyses: 0 }
+        Self {
+            options,
+            system: None,
+            analyses: 0,
+        }
     }
 
     /// Number of times the symbolic factorisation has been computed by this optimiser.
@@ -116,7 +120,10 @@ impl<const D: usize> Optimizer<D> {
     }
 
     /// Optimises the graph's poses in place, starting from the current poses.
-    pub fn optimize<P: GraphPose<D>>(&mut self, graph: &mut PoseGraph<P, D>) -> Result<Report, GraphError> {
+    pub fn optimize<P: GraphPose<D>>(
+        &mut self,
+        graph: &mut PoseGraph<P, D>,
+    ) -> Result<Report, GraphError> {
         self.optimize_weighted(graph, None)
     }
 
@@ -142,8 +149,14 @@ impl<const D: usize> Optimizer<D> {
             None => vec![true; graph.num_edges()],
         };
         let fixed = graph.gauge_fixed_over(Some(&active));
-        let rebuilt =
-            LinearSystem::update(&mut self.system, &graph.ends, active, fixed, graph.revision(), opts.threads)?;
+        let rebuilt = LinearSystem::update(
+            &mut self.system,
+            &graph.ends,
+            active,
+            fixed,
+            graph.revision(),
+            opts.threads,
+        )?;
         self.analyses += usize::from(rebuilt);
         let system = self.system.as_mut().expect("system was just built");
         let initial_cost = cost_at(graph, &graph.poses, opts.error_model, weights);
@@ -211,11 +224,11 @@ impl<const D: usize> Optimizer<D> {
                 let predicted = system.predicted_decrease();
                 let actual = cost - new_cost;
                 if opts.method == Method::GaussNewton {
-                    if !(new_cost <= cost) {
+                    if new_cost.is_nan() || new_cost > cost {
                         report.termination = Termination::CostIncreased;
                         break 'outer;
                     }
-                } else if !(actual > 0.0 && predicted > 0.0) {
+                } else if actual.is_nan() || actual <= 0.0 || predicted <= 0.0 {
                     if max_step <= opts.step_tolerance {
                         report.termination = Termination::Converged;
                         break 'outer;
@@ -298,7 +311,9 @@ mod tests {
     use super::*;
     use crate::graph::{Edge, PoseGraph2, PoseGraph3};
     use crate::key::NodeKey;
-    use nalgebra::{Isometry2, Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector2, Vector3};
+    use nalgebra::{
+        Isometry2, Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector2, Vector3,
+    };
 
     fn k(seq: u64) -> NodeKey {
         NodeKey::new(0, 0, seq)
@@ -321,7 +336,13 @@ mod tests {
             truth *= step;
         }
         for i in 0..4 {
-            g.add_edge(Edge::new(k(i), k((i + 1) % 4), step, Matrix6::identity() * 100.0)).unwrap();
+            g.add_edge(Edge::new(
+                k(i),
+                k((i + 1) % 4),
+                step,
+                Matrix6::identity() * 100.0,
+            ))
+            .unwrap();
         }
         g
     }
@@ -331,7 +352,11 @@ mod tests {
         for method in [Method::LevenbergMarquardt, Method::GaussNewton] {
             for model in [ErrorModel::Geodesic, ErrorModel::G2o] {
                 let mut g = square3();
-                let opts = OptimizerOptions { method, error_model: model, ..Default::default() };
+                let opts = OptimizerOptions {
+                    method,
+                    error_model: model,
+                    ..Default::default()
+                };
                 let mut opt = Optimizer::new(opts);
                 let r = opt.optimize(&mut g).unwrap();
                 assert!(r.initial_cost > 1.0);
@@ -354,7 +379,8 @@ mod tests {
             Translation3::new(1.05, 0.0, 0.0),
             UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2)),
         );
-        g.add_edge(Edge::new(k(1), k(2), z, Matrix6::identity() * 100.0)).unwrap();
+        g.add_edge(Edge::new(k(1), k(2), z, Matrix6::identity() * 100.0))
+            .unwrap();
         let r2 = opt.optimize(&mut g).unwrap();
         assert!(!r2.symbolic_analysis);
         assert_eq!(opt.symbolic_analyses(), 1);
@@ -362,7 +388,8 @@ mod tests {
         // A new node changes the pattern; the optimum of the old part is the warm start.
         let p3 = *g.pose(k(3)).unwrap();
         g.add_node(k(4), p3).unwrap();
-        g.add_edge(Edge::new(k(3), k(4), z, Matrix6::identity() * 100.0)).unwrap();
+        g.add_edge(Edge::new(k(3), k(4), z, Matrix6::identity() * 100.0))
+            .unwrap();
         let r3 = opt.optimize(&mut g).unwrap();
         assert!(r3.symbolic_analysis);
         assert_eq!(opt.symbolic_analyses(), 2);
@@ -376,9 +403,19 @@ mod tests {
         for (robot, offset) in [(0u32, 0.0), (1, 10.0)] {
             for s in 0..5u64 {
                 let key = NodeKey::new(robot, 0, s);
-                g.add_node(key, Isometry2::new(Vector2::new(offset + s as f64 * 1.1, 0.3), 0.0)).unwrap();
+                g.add_node(
+                    key,
+                    Isometry2::new(Vector2::new(offset + s as f64 * 1.1, 0.3), 0.0),
+                )
+                .unwrap();
                 if s > 0 {
-                    g.add_edge(Edge::new(NodeKey::new(robot, 0, s - 1), key, z, Matrix3::identity())).unwrap();
+                    g.add_edge(Edge::new(
+                        NodeKey::new(robot, 0, s - 1),
+                        key,
+                        z,
+                        Matrix3::identity(),
+                    ))
+                    .unwrap();
                 }
             }
         }

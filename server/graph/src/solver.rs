@@ -8,10 +8,11 @@
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
-use faer::sparse::linalg::{SupernodalThreshold, amd};
 use faer::sparse::linalg::cholesky::{
-    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering, factorize_symbolic_cholesky,
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    factorize_symbolic_cholesky,
 };
+use faer::sparse::linalg::{SupernodalThreshold, amd};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Par, Side};
 use nalgebra::{SMatrix, SVector};
@@ -61,7 +62,11 @@ pub(crate) struct LinearSystem<const D: usize> {
 }
 
 fn parallelism(threads: usize) -> Par {
-    if threads <= 1 { Par::Seq } else { Par::rayon(threads) }
+    if threads <= 1 {
+        Par::Seq
+    } else {
+        Par::rayon(threads)
+    }
 }
 
 /// Node-index pairs joined by an active edge with both ends free, sorted and unique.
@@ -134,14 +139,24 @@ impl<const D: usize> LinearSystem<D> {
         let mut perm = vec![0usize; n_vars];
         let mut perm_inv = vec![0usize; n_vars];
         if n_vars > 0 {
-            let block = SymbolicSparseColMatRef::new_checked(n_vars, n_vars, &b_col_ptr, None, &b_row_idx);
+            let block =
+                SymbolicSparseColMatRef::new_checked(n_vars, n_vars, &b_col_ptr, None, &b_row_idx);
             let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(n_vars, b_row_idx.len()))
                 .map_err(|_| GraphError::LinearSolver("out of memory for the ordering".into()))?;
-            amd::order(&mut perm, &mut perm_inv, block, amd::Control::default(), MemStack::new(&mut mem))
-                .map_err(|e| GraphError::LinearSolver(format!("ordering failed: {e:?}")))?;
+            amd::order(
+                &mut perm,
+                &mut perm_inv,
+                block,
+                amd::Control::default(),
+                MemStack::new(&mut mem),
+            )
+            .map_err(|e| GraphError::LinearSolver(format!("ordering failed: {e:?}")))?;
         }
         // perm[new] = old, so the block of natural variable v goes to position perm_inv[v].
-        let var_of_node: Vec<usize> = natural.iter().map(|&v| if v == NONE { NONE } else { perm_inv[v] }).collect();
+        let var_of_node: Vec<usize> = natural
+            .iter()
+            .map(|&v| if v == NONE { NONE } else { perm_inv[v] })
+            .collect();
 
         // Lower-triangle neighbours (larger ordered index) of every block column.
         let mut below: Vec<Vec<usize>> = vec![Vec::new(); n_vars];
@@ -224,7 +239,11 @@ impl<const D: usize> LinearSystem<D> {
             .zip(&self.active)
             .map(|(&(i, j), &active)| {
                 if !active {
-                    return EdgeSlot { var_i: NONE, var_j: NONE, off_pos: NONE };
+                    return EdgeSlot {
+                        var_i: NONE,
+                        var_j: NONE,
+                        off_pos: NONE,
+                    };
                 }
                 let (var_i, var_j) = (self.var_of_node[i], self.var_of_node[j]);
                 let off_pos = if var_i == NONE || var_j == NONE {
@@ -233,7 +252,11 @@ impl<const D: usize> LinearSystem<D> {
                     let (a, b) = (var_i.min(var_j), var_i.max(var_j));
                     below[a].binary_search(&b).expect("pair is in the pattern")
                 };
-                EdgeSlot { var_i, var_j, off_pos }
+                EdgeSlot {
+                    var_i,
+                    var_j,
+                    off_pos,
+                }
             })
             .collect();
     }
@@ -383,7 +406,9 @@ impl<const D: usize> LinearSystem<D> {
         }
         // An error means the matrix is not numerically positive definite (faer's only failure once the
         // workspace exists): the caller raises the damping.
-        let Ok(factor) = factored else { return Ok(false) };
+        let Ok(factor) = factored else {
+            return Ok(false);
+        };
         let factor: LltRef<'_, usize, f64> = factor;
         for (s, g) in self.step.iter_mut().zip(&self.gradient) {
             *s = -g;

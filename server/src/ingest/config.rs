@@ -68,7 +68,11 @@ impl Validate for ServerConfig {
         let i = &self.ingest;
         check(i.queue > 0, "ingest.queue", "must be positive")?;
         check(i.batch_messages > 0, "ingest.batch_messages", "must be positive")?;
-        check(i.batch_bytes >= self.limits.max_message_bytes, "ingest.batch_bytes", "must hold one message of limits.max_message_bytes")?;
+        check(
+            i.batch_bytes >= self.limits.max_message_bytes,
+            "ingest.batch_bytes",
+            "must hold one message of limits.max_message_bytes",
+        )?;
         check(i.flush_interval_ms > 0, "ingest.flush_interval_ms", "must be positive")?;
         check(
             i.fleet_state_hz.is_finite() && i.fleet_state_hz > 0.0 && i.fleet_state_hz <= 1000.0,

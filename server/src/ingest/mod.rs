@@ -208,12 +208,7 @@ impl Shared {
         };
         let env = Envelope { robot: robot.to_string(), epoch: 0, seq: self.next_publication(), payload };
         let bytes = env.encode(&self.limits)?;
-        self.session
-            .put(key, bytes)
-            .congestion_control(congestion)
-            .priority(priority)
-            .wait()
-            .map_err(zerr)
+        self.session.put(key, bytes).congestion_control(congestion).priority(priority).wait().map_err(zerr)
     }
 
     fn on_pose(&self, key: &str, bytes: &[u8]) {
@@ -259,7 +254,10 @@ impl Server {
         let stats = Stats::from_records(&store.counters()?);
         let view = FleetView::from_records(store.robots()?);
         let sequencer = sequencer::Sequencer::from_records(&store.all_epochs()?);
-        let last_id: i64 = store.connection().query_row("SELECT coalesce(max(id), 0) FROM keyframes", [], |r| r.get(0)).map_err(StoreError::from)?;
+        let last_id: i64 = store
+            .connection()
+            .query_row("SELECT coalesce(max(id), 0) FROM keyframes", [], |r| r.get(0))
+            .map_err(StoreError::from)?;
 
         let session = zenoh::open(zenoh_config(&config.zenoh, ZenohMode::Router)?).wait().map_err(zerr)?;
         let shared = Arc::new(Shared {
@@ -449,10 +447,11 @@ fn publisher_loop(shared: &Shared, period: Duration, republish: Duration) {
     let mut next = Instant::now();
     while !shared.stop.load(Ordering::Relaxed) {
         let state = lock(&shared.view).fleet_state();
-        if !state.robots.is_empty() {
-            if let Err(e) = shared.publish(&fleet_key, &shared.fleet, Payload::FleetState(state), Priority::InteractiveLow) {
-                tracing::warn!("fleet state not published: {e}");
-            }
+        if !state.robots.is_empty()
+            && let Err(e) =
+                shared.publish(&fleet_key, &shared.fleet, Payload::FleetState(state), Priority::InteractiveLow)
+        {
+            tracing::warn!("fleet state not published: {e}");
         }
         if last_republish.elapsed() >= republish {
             last_republish = Instant::now();

@@ -69,7 +69,8 @@ impl Sequencer {
     }
 
     fn latest_epoch(&self, robot: &str) -> Option<u32> {
-        let last = |m: &HashMap<String, BTreeMap<u32, EpochSeq>>| m.get(robot).and_then(|e| e.keys().next_back().copied());
+        let last =
+            |m: &HashMap<String, BTreeMap<u32, EpochSeq>>| m.get(robot).and_then(|e| e.keys().next_back().copied());
         last(&self.overlay).max(last(&self.committed))
     }
 
@@ -133,7 +134,7 @@ impl Sequencer {
         match self.epoch(robot, epoch) {
             Some(e) if e.next_seq < seq => Some(Gap { epoch, from_seq: e.next_seq, to_seq: seq }),
             Some(_) => None,
-            None if seq > 0 && !self.latest_epoch(robot).is_some_and(|l| epoch < l) => {
+            None if seq > 0 && self.latest_epoch(robot).is_none_or(|l| epoch >= l) => {
                 Some(Gap { epoch, from_seq: 0, to_seq: seq })
             }
             None => None,
@@ -239,12 +240,12 @@ mod tests {
                     proptest::prop_assert_eq!(s.next_seq(robot, e), 12);
                 }
             }
-            for r in 0..2 {
+            for (r, robot) in robots.iter().enumerate() {
                 for e in 0..3u32 {
                     let seqs: Vec<u64> = stored.iter().filter(|x| x.0 == r && x.1 == e).map(|x| x.2).collect();
                     let n = seqs.len() as u64;
                     proptest::prop_assert_eq!(seqs, (0..n).collect::<Vec<_>>());
-                    proptest::prop_assert_eq!(s.next_seq(robots[r], e), n);
+                    proptest::prop_assert_eq!(s.next_seq(robot, e), n);
                 }
             }
         }

@@ -69,10 +69,7 @@ impl Stats {
     }
 
     pub fn add(&mut self, robot: &str, counter: &str, messages: u64, bytes: u64) {
-        self.counters
-            .entry((robot.to_string(), counter.to_string()))
-            .or_default()
-            .add(Counter { messages, bytes });
+        self.counters.entry((robot.to_string(), counter.to_string())).or_default().add(Counter { messages, bytes });
     }
 
     /// Counts one message of `bytes` bytes.
@@ -131,12 +128,8 @@ mod tests {
 
     #[test]
     fn counts_merge() {
-        let mut s = Stats::from_records(&[CounterRecord {
-            robot: "a".into(),
-            counter: STORED.into(),
-            messages: 2,
-            bytes: 10,
-        }]);
+        let mut s =
+            Stats::from_records(&[CounterRecord { robot: "a".into(), counter: STORED.into(), messages: 2, bytes: 10 }]);
         let mut delta = Stats::default();
         assert!(delta.is_empty());
         delta.count("a", STORED, 5);

@@ -132,7 +132,9 @@ impl Worker {
                 Event::Keyframe { key, bytes, at_ms } => {
                     keyframe(&self.shared, &mut self.seq, &mut tx, key, bytes, *at_ms, acks, out)?
                 }
-                Event::Hello { key, bytes, at_ms } => hello(&self.shared, &mut self.seq, &mut tx, key, bytes, *at_ms, acks, out)?,
+                Event::Hello { key, bytes, at_ms } => {
+                    hello(&self.shared, &mut self.seq, &mut tx, key, bytes, *at_ms, acks, out)?
+                }
                 Event::Presence { robot, connected, at_ms } => tx.set_presence(robot, *connected, *at_ms)?,
                 Event::Stop => {}
             }
@@ -166,9 +168,10 @@ impl Worker {
             // The agent resends oldest first, so the oldest epochs are the ones it needs.
             let watermarks =
                 marks.into_iter().take(max).map(|(epoch, next_seq)| AckWatermark { epoch, next_seq }).collect();
-            let sent = robot_key(&self.shared.fleet, &robot, Channel::Ack)
-                .map_err(super::IngestError::from)
-                .and_then(|key| self.shared.publish(&key, &robot, Payload::Ack(Ack { watermarks }), Priority::InteractiveHigh));
+            let sent =
+                robot_key(&self.shared.fleet, &robot, Channel::Ack).map_err(super::IngestError::from).and_then(|key| {
+                    self.shared.publish(&key, &robot, Payload::Ack(Ack { watermarks }), Priority::InteractiveHigh)
+                });
             if let Err(e) = sent {
                 tracing::warn!(robot, "ack not published: {e}");
             }
@@ -222,7 +225,12 @@ fn keyframe(
             if tx.stored_message(robot, *epoch, *s)?.is_some_and(|m| m == bytes) {
                 out.stats.count(robot, stats::DUPLICATE, bytes.len());
             } else {
-                tracing::warn!(robot, epoch, seq = s, "resent keyframe differs from the stored one; keeping the stored one");
+                tracing::warn!(
+                    robot,
+                    epoch,
+                    seq = s,
+                    "resent keyframe differs from the stored one; keeping the stored one"
+                );
                 out.stats.count(robot, &stats::rejected("conflict"), bytes.len());
             }
             out.pending.push((robot.to_string(), bytes.len()));

@@ -230,10 +230,7 @@ fn from_i64(v: i64) -> u64 {
 fn pose_from_row(r: &rusqlite::Row<'_>, first: usize) -> rusqlite::Result<Isometry3<f64>> {
     let g = |i: usize| r.get::<_, f64>(first + i);
     let q = Quaternion::new(g(6)?, g(3)?, g(4)?, g(5)?);
-    Ok(Isometry3::from_parts(
-        Translation3::from(Vector3::new(g(0)?, g(1)?, g(2)?)),
-        UnitQuaternion::from_quaternion(q),
-    ))
+    Ok(Isometry3::from_parts(Translation3::from(Vector3::new(g(0)?, g(1)?, g(2)?)), UnitQuaternion::from_quaternion(q)))
 }
 
 fn decode_stored(what: &'static str, robot: &str, bytes: &[u8]) -> Result<Envelope> {
@@ -262,8 +259,8 @@ impl Store {
     pub fn open_read_only(path: impl AsRef<Path>) -> Result<Store> {
         let path = path.as_ref().to_path_buf();
         let flags = OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX | OpenFlags::SQLITE_OPEN_URI;
-        let conn =
-            Connection::open_with_flags(&path, flags).map_err(|source| StoreError::Open { path: path.clone(), source })?;
+        let conn = Connection::open_with_flags(&path, flags)
+            .map_err(|source| StoreError::Open { path: path.clone(), source })?;
         conn.busy_timeout(Duration::from_secs(10))?;
         Ok(Store { conn, path })
     }
@@ -476,15 +473,21 @@ impl Store {
             "SELECT robot, epoch, from_seq, to_seq FROM gaps WHERE (?1 IS NULL OR robot = ?1) ORDER BY robot, epoch, from_seq",
         )?;
         let rows = stmt.query_map([robot], |r| {
-            Ok(GapRecord { robot: r.get(0)?, epoch: r.get(1)?, from_seq: from_i64(r.get(2)?), to_seq: from_i64(r.get(3)?) })
+            Ok(GapRecord {
+                robot: r.get(0)?,
+                epoch: r.get(1)?,
+                from_seq: from_i64(r.get(2)?),
+                to_seq: from_i64(r.get(3)?),
+            })
         })?;
         Ok(rows.collect::<rusqlite::Result<_>>()?)
     }
 
     /// The link counters as last committed.
     pub fn counters(&self) -> Result<Vec<CounterRecord>> {
-        let mut stmt =
-            self.conn.prepare_cached("SELECT robot, counter, messages, bytes FROM link_counters ORDER BY robot, counter")?;
+        let mut stmt = self
+            .conn
+            .prepare_cached("SELECT robot, counter, messages, bytes FROM link_counters ORDER BY robot, counter")?;
         let rows = stmt.query_map([], |r| {
             Ok(CounterRecord {
                 robot: r.get(0)?,

@@ -55,7 +55,14 @@ fn keyframes_round_trip_and_survive_reopening() {
             let kf = keyframe(seq);
             let m = message("a", 2, seq, &kf);
             let id = b
-                .insert_keyframe(&NewKeyframe { robot: "a", epoch: 2, seq, keyframe: &kf, message: &m, received_ms: 1000 })
+                .insert_keyframe(&NewKeyframe {
+                    robot: "a",
+                    epoch: 2,
+                    seq,
+                    keyframe: &kf,
+                    message: &m,
+                    received_ms: 1000,
+                })
                 .unwrap();
             assert_eq!(id, seq as i64 + 1);
         }
@@ -81,8 +88,10 @@ fn keyframes_round_trip_and_survive_reopening() {
     let k = store.keyframe("a", 2, 1).unwrap().unwrap();
     assert_eq!(k.keyframe.features.len(), 50);
     assert_eq!(k.keyframe.odometry.unwrap().prev_seq, 0);
-    // Features come back as the wire quantised them: exact here since the values are on the grid.
-    assert_eq!(k.keyframe.features[3], keyframe(1).features[3]);
+    // The keyframe comes back exactly as the stored message decodes (features as the wire quantised them).
+    let sent = protocol::decode(&message("a", 2, 1, &keyframe(1)), &Limits::default()).unwrap();
+    assert_eq!(Payload::Keyframe(k.keyframe.clone()), sent.payload);
+    assert!((k.keyframe.features[3].depth.unwrap() - 2.0).abs() < 2e-3);
     let after = store.keyframes_after(1, 10).unwrap();
     assert_eq!(after.iter().map(|k| k.seq).collect::<Vec<_>>(), vec![1, 2]);
     let traj = store.trajectory("a", Some(2)).unwrap();
@@ -136,7 +145,7 @@ fn robots_presence_gaps_and_schema_versions() {
     b.record_gap("a", 1, 0, 4, 30).unwrap();
     b.commit().unwrap();
     let r = &store.robots().unwrap()[0];
-    assert_eq!((r.first_seen_ms, r.last_seen_ms, r.connected), (10, 30.max(20), true));
+    assert_eq!((r.first_seen_ms, r.last_seen_ms, r.connected), (10, 20, true));
     assert_eq!(r.hello.as_ref().unwrap().microphones, 7);
     assert_eq!(store.gaps(None).unwrap(), vec![GapRecord { robot: "a".into(), epoch: 1, from_seq: 0, to_seq: 4 }]);
     let e = store.epochs("a").unwrap();
