@@ -10,23 +10,37 @@ SHELL := /bin/bash
 AF_DATA ?= $(abspath $(CURDIR)/../shared/data)
 export AF_DATA
 CARGO ?= cargo
+# Where the demo writes its generated datasets and results.
+OUT ?= $(CURDIR)/out
 
 SYSTEM_PACKAGES := pkg-config clang libclang-dev libopencv-dev
+TEST_PACKAGES := chromium
 
-.PHONY: deps demo test
+.PHONY: deps test-deps demo test
 
-deps:
-	@command -v $(CARGO) >/dev/null || { echo "error: cargo not found; install Rust >= 1.89 (https://rustup.rs) first" >&2; exit 1; }
-	@missing=""; for p in $(SYSTEM_PACKAGES); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; done; \
+# Installs the Debian packages in $(1) that are missing (idempotent; sudo when not root).
+define ensure_packages
+	@missing=""; for p in $(1); do dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; done; \
 	if [ -n "$$missing" ]; then \
 	  echo "installing system packages:$$missing"; \
 	  sudo=""; [ "$$(id -u)" -eq 0 ] || sudo=sudo; \
 	  $$sudo apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$sudo apt-get install -y -qq $$missing; \
 	fi
+endef
+
+deps:
+	@command -v $(CARGO) >/dev/null || { echo "error: cargo not found; install Rust >= 1.89 (https://rustup.rs) first" >&2; exit 1; }
+	$(call ensure_packages,$(SYSTEM_PACKAGES))
+
+# Headless Chromium for the viewer test.
+test-deps:
+	$(call ensure_packages,$(TEST_PACKAGES))
 
 demo: deps
 	$(CARGO) build --release --workspace --bins
-	bash docker/demo.sh
+	OUT="$(OUT)" bash docker/fleet.sh
 
-test: deps
+# The binaries first: the end-to-end tests run af-sim, af-agent and af-server as separate processes.
+test: deps test-deps
+	$(CARGO) build --release --workspace --bins
 	$(CARGO) test --workspace --release

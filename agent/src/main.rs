@@ -1,6 +1,7 @@
 //! af-agent: the robot side of AcousticFusion. Subcommands run the live agent, dataset replay and the
 //! offline tools; each lives in its own module.
 
+mod run_cmd;
 mod ssl_cmd;
 mod vo_cmd;
 
@@ -23,6 +24,9 @@ enum Command {
     Vo(vo_cmd::VoArgs),
     /// Tracking throughput on one thread at 640x480 (optionally with SSL on another), against OpenCV ORB.
     VoBench(vo_cmd::VoBenchArgs),
+    /// The live agent on a recorded dataset: masked odometry, keyframes and poses to the server, peers
+    /// masked from the server's fleet state.
+    Run(run_cmd::RunArgs),
     /// Stream synthetic keyframes and poses to the server through the fleet link (durable outbox).
     Stream(af_agent::link::stream::StreamArgs),
 }
@@ -33,6 +37,7 @@ fn main() -> anyhow::Result<()> {
         Command::SslBench(args) => ssl_cmd::bench(&args),
         Command::Vo(args) => vo_cmd::run(&args),
         Command::VoBench(args) => vo_cmd::bench(&args),
+        Command::Run(args) => run_cmd::run(&args),
         Command::Stream(args) => af_agent::link::stream::run(&args),
     }
 }

@@ -5,7 +5,10 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use af_agent::fusion::replay::{MaskMode, ReplayOptions, VoConfig, gray_from_rgb, replay};
+use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, gray_from_rgb, replay_with};
+use af_agent::fusion::hello_from_calibration;
+use af_common::protocol::log::LogWriter;
+use af_common::protocol::{Keyframe, KeyframeId, Limits};
 use af_common::dataset::{Dataset, FrameRange, OpenOptions};
 use af_common::metrics::{EvalOptions, ate};
 use af_common::tum::{self, Trajectory};
@@ -41,6 +44,24 @@ pub struct VoArgs {
     /// Only these frames, `A-B` inclusive or `A-`.
     #[arg(long)]
     frames: Option<FrameRange>,
+    /// Record the keyframes as the fleet link would send them (a keyframe log for `af-server map`).
+    #[arg(long)]
+    log: Option<PathBuf>,
+    /// Robot id in the keyframe log (default: the calibration's robot id).
+    #[arg(long)]
+    robot: Option<String>,
+}
+
+/// Writes every keyframe to a keyframe log.
+struct LogHooks(Option<LogWriter>);
+
+impl ReplayHooks for LogHooks {
+    fn keyframe(&mut self, id: KeyframeId, keyframe: &Keyframe) -> Result<(), ReplayError> {
+        match &mut self.0 {
+            Some(w) => w.append(id, keyframe).map_err(|e| ReplayError::Hook(e.to_string())),
+            None => Ok(()),
+        }
+    }
 }
 
 #[derive(clap::Args)]
@@ -74,8 +95,19 @@ pub fn run(args: &VoArgs) -> Result<()> {
         None if Path::new(DEFAULT_SSL).exists() => af_ssl::SslConfig::load(Path::new(DEFAULT_SSL))?,
         None => af_ssl::SslConfig::default(),
     };
-    let opts = ReplayOptions { mode: args.mask, config, ssl, frames: args.frames };
-    let r = replay(&args.dataset, &opts).with_context(|| format!("replaying {}", args.dataset.display()))?;
+    let opts = ReplayOptions { mode: args.mask, config, ssl, frames: args.frames, live_peers: false };
+    let mut hooks = LogHooks(None);
+    if let Some(path) = &args.log {
+        let ds = Dataset::open_with(&args.dataset, &OpenOptions { frames: args.frames, ..OpenOptions::default() })?;
+        let cal = ds.calibration();
+        let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
+        let hello = hello_from_calibration(cal, "dataset replay");
+        hooks.0 = Some(LogWriter::create(path, &robot, &hello, &Limits::default())?);
+    }
+    let r = replay_with(&args.dataset, &opts, &mut hooks).with_context(|| format!("replaying {}", args.dataset.display()))?;
+    if let Some(w) = hooks.0.take() {
+        w.finish()?;
+    }
     tum::write_tum(&args.out, &r.trajectory).with_context(|| format!("writing {}", args.out.display()))?;
     if let Some(path) = &args.keyframes {
         let mut w = BufWriter::new(File::create(path).with_context(|| format!("creating {}", path.display()))?);

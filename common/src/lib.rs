@@ -7,6 +7,7 @@ pub mod align;
 pub mod config;
 pub mod data;
 pub mod dataset;
+pub mod descriptor;
 pub mod g2o;
 pub mod keyexpr;
 pub mod kimera;

@@ -333,6 +333,44 @@ pub fn ate(
     })
 }
 
+/// ATE of several trajectories under one alignment: a fleet's robots in one merged map, scored as one
+/// rigid whole. Each `(ground truth, estimate)` pair is associated on its own (robots' clocks and stamps
+/// overlap, so their poses cannot be pooled before association), then all associated poses are aligned
+/// together and the statistics are over all of them. With one pair this is [`ate`].
+pub fn joint_ate(pairs: &[(&Trajectory, &Trajectory)], opts: &EvalOptions) -> Result<Evaluation, MetricsError> {
+    if !(opts.max_diff.is_finite() && opts.max_diff >= 0.0) {
+        return Err(MetricsError::InvalidMaxDiff(opts.max_diff));
+    }
+    if !opts.offset.is_finite() {
+        return Err(MetricsError::InvalidOffset(opts.offset));
+    }
+    let (mut gt_poses, mut est_poses, mut associations) = (Vec::new(), Vec::new(), Vec::new());
+    // Indices into the concatenation of the trajectories, so `associations` stays meaningful.
+    let (mut gt_base, mut est_base) = (0, 0);
+    for (gt, est) in pairs {
+        for (i, j) in associate(gt, est, opts.max_diff, opts.offset) {
+            gt_poses.push(gt.poses()[i]);
+            est_poses.push(est.poses()[j]);
+            associations.push((gt_base + i, est_base + j));
+        }
+        gt_base += gt.len();
+        est_base += est.len();
+    }
+    if associations.is_empty() {
+        return Err(MetricsError::NoMatches { gt_poses: gt_base, est_poses: est_base, max_diff: opts.max_diff, offset: opts.offset });
+    }
+    let alignment = align_poses(&gt_poses, &est_poses, opts.align)?;
+    let est_aligned: Vec<_> = est_poses.iter().map(|p| alignment.transform_pose(p)).collect();
+    let errors = ate_errors(&gt_poses, &est_aligned)?;
+    let stats = ErrorStats::from_errors(&errors).ok_or(MetricsError::NoMatches {
+        gt_poses: gt_base,
+        est_poses: est_base,
+        max_diff: opts.max_diff,
+        offset: opts.offset,
+    })?;
+    Ok(Evaluation { stats, errors, alignment, associations })
+}
+
 /// Relative pose error (evo's RPE, translation part) of `est` against `gt`.
 pub fn rpe(
     gt: &Trajectory,
@@ -399,6 +437,27 @@ mod tests {
     ) -> Trajectory {
         let poses = t.poses().iter().enumerate().map(|(i, p)| f(i, p)).collect();
         Trajectory::from_parts(t.stamps().to_vec(), poses).unwrap()
+    }
+
+    #[test]
+    fn joint_ate_uses_one_alignment_for_all_robots() {
+        // Two robots with overlapping stamps, both seen through the same rigid transform: jointly exact.
+        let (gt_a, gt_b) = (path(50, 0.1, 0.0), map_poses(&path(50, 0.1, 0.0), |_, p| Isometry3::translation(3.0, 0.0, 0.0) * p));
+        let t = se3_exp(&Vector6::new(0.5, -1.0, 0.2, 0.1, 0.3, -0.2));
+        let (est_a, est_b) = (map_poses(&gt_a, |_, p| t * p), map_poses(&gt_b, |_, p| t * p));
+        let j = joint_ate(&[(&gt_a, &est_a), (&gt_b, &est_b)], &opts(Alignment::Se3)).unwrap();
+        assert_eq!(j.stats.pairs, 100);
+        assert!(j.stats.rmse < 1e-9, "{}", j.stats.rmse);
+        // Robot b's map offset by 0.5 m from a's: each alone still aligns exactly, jointly it cannot.
+        let est_b_off = map_poses(&est_b, |_, p| Isometry3::translation(0.0, 0.5, 0.0) * p);
+        let alone = ate(&gt_b, &est_b_off, &opts(Alignment::Se3)).unwrap();
+        assert!(alone.stats.rmse < 1e-9);
+        let j = joint_ate(&[(&gt_a, &est_a), (&gt_b, &est_b_off)], &opts(Alignment::Se3)).unwrap();
+        assert!(j.stats.rmse > 0.1, "{}", j.stats.rmse);
+        // One pair is exactly `ate`.
+        let noisy = map_poses(&gt_a, |i, p| Isometry3::translation(0.01 * (i as f64).sin(), 0.0, 0.0) * p);
+        let one = joint_ate(&[(&gt_a, &noisy)], &opts(Alignment::Se3)).unwrap();
+        assert_eq!(one.stats, ate(&gt_a, &noisy, &opts(Alignment::Se3)).unwrap().stats);
     }
 
     #[test]

@@ -543,6 +543,22 @@ fn push_vertex(
     }
 }
 
+/// A distinct colour per robot index (repeating after eight), so merged maps written by different tools
+/// colour a robot the same way.
+pub fn robot_color(robot: usize) -> [u8; 3] {
+    const PALETTE: [[u8; 3]; 8] = [
+        [31, 119, 180],
+        [255, 127, 14],
+        [44, 160, 44],
+        [214, 39, 40],
+        [148, 103, 189],
+        [140, 86, 75],
+        [227, 119, 194],
+        [23, 190, 207],
+    ];
+    PALETTE[robot % PALETTE.len()]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -59,6 +59,7 @@
 
 mod messages;
 mod wire;
+pub mod log;
 
 pub use messages::{
     Ack, AckWatermark, Correction, EpochCorrection, Feature, FleetState, Hello, Keyframe, KeyframeId, OdometryEdge,

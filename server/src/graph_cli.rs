@@ -1,5 +1,6 @@
 //! `af-server graph ...`: offline pose-graph optimisation, g2o (or Kimera CSV) in, g2o out.
 
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -54,7 +55,7 @@ pub struct OptimizeArgs {
     /// Robust treatment of loop closures (odometry edges always stay plain least squares).
     #[arg(long, value_enum, default_value = "none")]
     robust: Robust,
-    /// Maximum number of linearisations (for gnc: of each solve).
+    /// Maximum number of linearisations (gnc: of its final solve; the graduated solves stop after 5 each).
     #[arg(long, default_value_t = 100)]
     max_iters: usize,
     #[arg(long, value_enum, default_value = "lm")]
@@ -94,7 +95,7 @@ fn optimize(args: &OptimizeArgs) -> anyhow::Result<()> {
         ..OptimizerOptions::default()
     };
     let mut graph = std::mem::replace(&mut loaded.graph, AnyGraph::Se2(PoseGraph::new()));
-    let summary = match &mut graph {
+    let lines = match &mut graph {
         AnyGraph::Se2(g) => run_graph(g, &loaded, args, options)?,
         AnyGraph::Se3(g) => run_graph(g, &loaded, args, options)?,
     };
@@ -102,7 +103,11 @@ fn optimize(args: &OptimizeArgs) -> anyhow::Result<()> {
     loaded
         .write_g2o(&args.out)
         .with_context(|| format!("cannot write {}", args.out.display()))?;
-    println!("{summary}");
+    // Written, not println!ed, so that a closed pipe is an error report rather than a panic.
+    let mut out = std::io::stdout().lock();
+    for line in lines {
+        writeln!(out, "{line}").context("cannot write to stdout")?;
+    }
     Ok(())
 }
 
@@ -111,7 +116,7 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
     loaded: &LoadedGraph,
     args: &OptimizeArgs,
     options: OptimizerOptions,
-) -> anyhow::Result<String> {
+) -> anyhow::Result<Vec<String>> {
     let width = |p| {
         args.kernel_width
             .or_else(|| chi2_quantile(D, p))
@@ -134,6 +139,7 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
     let initial_chi2 = graph.chi2(ErrorModel::G2o);
     let mut optimizer = Optimizer::<D>::new(options);
     let start = Instant::now();
+    let cpu_start = thread_cpu_ns();
     let (initial_cost, final_cost, iterations, termination, rejected) =
         if args.robust == Robust::Gnc {
             let gnc = GncOptions {
@@ -159,20 +165,25 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
             )
         };
     let time_ms = start.elapsed().as_secs_f64() * 1e3;
+    let cpu_ms = match (cpu_start, thread_cpu_ns()) {
+        (Some(a), Some(b)) => format!("{:.1}", (b - a) as f64 * 1e-6),
+        _ => "unknown".to_string(),
+    };
     let final_chi2 = graph.chi2(ErrorModel::G2o);
     let model = match options.error_model {
         ErrorModel::Geodesic => "geodesic",
         ErrorModel::G2o => "g2o",
     };
-    println!(
-        "objective error={model} initial={initial_cost:.6} final={final_cost:.6} gtsam_error={:.6} termination={termination:?} init={}",
+    let mut lines = vec![format!(
+        "objective error={model} initial={initial_cost:.6} final={final_cost:.6} gtsam_error={:.6} \
+         termination={termination:?} init={} cpu_ms={cpu_ms}",
         graph.gtsam_error(),
         if loaded.had_vertices {
             "file"
         } else {
             "odometry"
         },
-    );
+    )];
     let mut line = format!(
         "graph nodes={} edges={} initial_chi2={initial_chi2:.6} final_chi2={final_chi2:.6} iterations={iterations} time_ms={time_ms:.1}",
         graph.num_nodes(),
@@ -182,16 +193,24 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
         for &k in &r.rejected {
             let (i, j) = graph.edge_ends(k);
             let src = &loaded.sources[k];
-            println!(
+            lines.push(format!(
                 "rejected from={} to={} chi2={:.3} source={}:{}",
                 graph.key(i),
                 graph.key(j),
                 graph.edge_chi2(k, options.error_model),
                 src.file.display(),
                 src.line,
-            );
+            ));
         }
         line.push_str(&format!(" rejected={}", r.rejected.len()));
     }
-    Ok(line)
+    lines.push(line);
+    Ok(lines)
+}
+
+/// CPU time of the calling thread in nanoseconds (Linux: first field of /proc/thread-self/schedstat). The
+/// optimiser runs on this thread (faer sequential), so this is its compute time even on a shared machine.
+fn thread_cpu_ns() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    text.split_whitespace().next()?.parse().ok()
 }

@@ -1,5 +1,8 @@
-//! AcousticFusion server library: the fleet link's ingest and store; the binary `af-server` and the
-//! integration tests build on it.
+//! AcousticFusion server library: the fleet link's ingest and store, the HTTP API and viewer, and the
+//! evaluation; the binary `af-server` and the integration tests build on it.
 
+pub mod api;
+pub mod eval;
 pub mod ingest;
+pub mod mapping;
 pub mod store;

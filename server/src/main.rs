@@ -6,6 +6,9 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod graph_cli;
+mod report_cmd;
+mod map_cli;
+mod vocab_cli;
 
 #[derive(Parser)]
 #[command(version, about = "AcousticFusion central server and offline tools")]
@@ -21,15 +24,27 @@ enum Command {
         #[command(subcommand)]
         command: graph_cli::GraphCommand,
     },
-    /// Run the server: the fleet link (ingest and store) until interrupted.
+    /// Place-recognition vocabulary tools.
+    Vocab {
+        #[command(subcommand)]
+        command: vocab_cli::VocabCommand,
+    },
+    /// Run the server's mapping offline on keyframe logs and write trajectories, loops and the map.
+    Map(map_cli::MapArgs),
+    /// Run the server until interrupted: fleet link (ingest, store), mapping, HTTP API and viewer.
     Serve(af_server::ingest::serve::ServeArgs),
+    /// Wait for a running server's map to settle and print its fleet and ATE tables.
+    Report(report_cmd::ReportArgs),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Graph { command } => graph_cli::run(command),
+        Command::Vocab { command } => vocab_cli::run(command),
+        Command::Map(args) => map_cli::run(&args),
         Command::Serve(args) => af_server::ingest::serve::run(&args),
+        Command::Report(args) => report_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

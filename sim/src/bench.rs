@@ -4,7 +4,8 @@
 use std::time::Instant;
 
 use crate::audio::AudioScene;
-use crate::dataset::{self, PngData};
+use crate::generate::{self, FrameOut};
+use af_common::dataset::DatasetWriter;
 use crate::render::Renderer;
 use crate::scenario::LoadedScenario;
 use crate::world::World;
@@ -51,7 +52,7 @@ pub struct BenchReport {
     pub cpu_ms_one_thread: Option<f64>,
     /// Single-thread CPU milliseconds per frame in binning, ray casting and shading, optics and sensors.
     pub stage_ms: [f64; 3],
-    /// PNG encoding of one frame's colour, depth and mask, CPU (else wall) milliseconds.
+    /// Writing one frame's colour, depth and mask PNGs with the dataset writer, CPU (else wall) milliseconds.
     pub png_ms: f64,
     pub audio_seconds: f64,
     pub sources: usize,
@@ -101,21 +102,24 @@ pub fn run(loaded: &LoadedScenario, frames: usize, seed: u64) -> Result<BenchRep
     }
     let stage_ms = stages.map(|s| 1e3 * s / frames as f64);
 
+    // Writing: PNG encoding of colour, depth and mask through af-common's dataset writer.
     let frame = Renderer::new(&world).render_robot(0, 0, times[0]);
     let dir = std::env::temp_dir().join(format!("af-sim-bench-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|source| SimError::Io { path: dir.clone(), source })?;
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut w = DatasetWriter::create(&dir, &generate::calibration(&world, 0))?;
     let reps = 10;
+    let scale = world.device.depth.scale;
     let mut res: Result<(), SimError> = Ok(());
     let (wall, cpu) = timed(|| {
-        for _ in 0..reps {
+        for k in 0..reps {
             if res.is_ok() {
-                res = dataset::write_png(&dir.join("rgb.png"), frame.width, frame.height, PngData::Rgb8(&frame.rgb))
-                    .and_then(|_| dataset::write_png(&dir.join("depth.png"), frame.width, frame.height, PngData::Grey16(&frame.depth)))
-                    .and_then(|_| dataset::write_png(&dir.join("mask.png"), frame.width, frame.height, PngData::Grey8(&frame.mask)));
+                let f = FrameOut { stamp: k as f64, frame: frame.clone(), t_world_cam: world.t_world_cam(0, 0.0), sources: Vec::new() };
+                res = generate::write_frame(&mut w, f, scale);
             }
         }
     });
     res?;
+    w.finish()?;
     let png_ms = cpu.unwrap_or(wall) * 1e3 / reps as f64;
     let _ = std::fs::remove_dir_all(&dir);
 
@@ -176,7 +180,7 @@ impl std::fmt::Display for BenchReport {
             "render stages (1 thread, CPU per frame): binning {:.2} ms, ray casting and shading {:.1} ms, optics and sensor noise {:.1} ms",
             self.stage_ms[0], self.stage_ms[1], self.stage_ms[2]
         )?;
-        writeln!(f, "png encode (rgb + depth + mask): {:.1} ms per frame", self.png_ms)?;
+        writeln!(f, "dataset writing (rgb + depth + mask PNGs): {:.1} ms CPU per frame", self.png_ms)?;
         writeln!(
             f,
             "audio: robot 0, {:.1} s, {} sources, {} channels: real-time factor {:.1} wall on {} threads ({:.1} on 1 thread){}; source signals {:.2} s",

@@ -5,11 +5,12 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use af_common::config::{Calibration, FleetConfig, FleetRobot, MicArrayConfig, PoseConfig, RobotConfig};
+use af_common::dataset::{DatasetWriter, DepthImage, SourceRow, write_fleet_config};
+use image::{GrayImage, RgbImage};
 use indicatif::{ProgressBar, ProgressStyle};
-use nalgebra::Point3;
+use nalgebra::{Isometry3, Point3};
 
 use crate::audio::{self, AudioScene};
-use crate::dataset::{self, PngData, RobotFolder, SourceRow};
 use crate::geometry::Owner;
 use crate::render::{Frame, Renderer};
 use crate::rng::{self, Purpose};
@@ -117,13 +118,37 @@ fn bar(show: bool, len: u64, what: &str) -> ProgressBar {
     b
 }
 
-/// Generates the dataset of a scenario into `out`.
+/// A rendered frame on its way to the dataset writer.
+pub struct FrameOut {
+    pub stamp: f64,
+    pub frame: Frame,
+    pub t_world_cam: Isometry3<f64>,
+    pub sources: Vec<SourceRow>,
+}
+
+/// Writes one frame with af-common's dataset writer (the format lives there).
+pub fn write_frame(w: &mut DatasetWriter, f: FrameOut, depth_scale: f64) -> Result<(), SimError> {
+    let (wd, ht) = (f.frame.width as u32, f.frame.height as u32);
+    let bad = |what: &str| SimError::Write { path: w.dir().to_path_buf(), message: format!("{what} buffer has the wrong size") };
+    let rgb = RgbImage::from_raw(wd, ht, f.frame.rgb).ok_or_else(|| bad("colour"))?;
+    // Raw units to metres and back in the writer is exact: raw / scale as f32 rounds back to raw.
+    let metres = f.frame.depth.iter().map(|&r| if r == 0 { 0.0 } else { (r as f64 / depth_scale) as f32 }).collect();
+    let depth = DepthImage::from_vec(wd, ht, metres).ok_or_else(|| bad("depth"))?;
+    let mask = GrayImage::from_raw(wd, ht, f.frame.mask).ok_or_else(|| bad("mask"))?;
+    w.write_frame(f.stamp, &rgb, &depth, Some(&f.t_world_cam))?;
+    w.write_mask(f.stamp, &mask)?;
+    w.write_sources(&f.sources)?;
+    Ok(())
+}
+
+/// Generates the dataset of a scenario into `out` (one folder per robot and `fleet.toml`, written with
+/// [`af_common::dataset::DatasetWriter`]). The robot folders must not hold datasets already.
 pub fn generate(loaded: &LoadedScenario, out: &Path, opts: &Options) -> Result<Summary, SimError> {
     let world = World::build(loaded, opts.seed)?;
     std::fs::create_dir_all(out).map_err(|source| SimError::Io { path: out.to_path_buf(), source })?;
     let sc = &world.scenario;
-    let origin = format!("af-sim {} scenario {}, seed {}", env!("CARGO_PKG_VERSION"), sc.name, opts.seed);
     let threads = sc.render.threads;
+    let depth_scale = world.device.depth.scale;
 
     // Sound first: the CSV needs to know when each source is audible.
     let t_audio = Instant::now();
@@ -134,7 +159,7 @@ pub fn generate(loaded: &LoadedScenario, out: &Path, opts: &Options) -> Result<S
     for r in 0..world.robots.len() {
         let rec = scene.record(r, threads);
         audio_bar.inc(scene.heard_by(r).len() as u64);
-        recordings.push(audio::to_pcm16(&rec));
+        recordings.push(audio::interleave_full_scale(&rec));
     }
     audio_bar.finish_and_clear();
     let audio_seconds = t_audio.elapsed().as_secs_f64();
@@ -146,28 +171,25 @@ pub fn generate(loaded: &LoadedScenario, out: &Path, opts: &Options) -> Result<S
     let t_render = Instant::now();
     let mut summaries = Vec::new();
     let mut fleet_robots = Vec::new();
-    let mut folders = Vec::new();
     for (r, robot) in world.robots.iter().enumerate() {
-        let mut folder = RobotFolder::create(out, &robot.id, &origin)?;
-        let dir = folder.dir.clone();
-        // PNG encoding runs beside the renderer, one frame behind.
-        let (tx, rx) = mpsc::sync_channel::<(usize, Frame)>(2);
+        let writer = DatasetWriter::create(out.join(&robot.id), &calibration(&world, r))?;
+        // Encoding and writing run beside the renderer, a frame or two behind.
+        let (tx, rx) = mpsc::sync_channel::<FrameOut>(2);
         let mut fractions = Vec::with_capacity(times[r].len());
-        let writer = std::thread::scope(|s| -> Result<(), SimError> {
-            let handle = s.spawn(move || -> Result<(), SimError> {
-                for (k, f) in rx {
-                    let [rgb, depth, mask] = RobotFolder::frame_paths(k);
-                    dataset::write_png(&dir.join(rgb), f.width, f.height, PngData::Rgb8(&f.rgb))?;
-                    dataset::write_png(&dir.join(depth), f.width, f.height, PngData::Grey16(&f.depth))?;
-                    dataset::write_png(&dir.join(mask), f.width, f.height, PngData::Grey8(&f.mask))?;
+        let mut writer = std::thread::scope(|s| -> Result<DatasetWriter, SimError> {
+            let handle = s.spawn(move || -> Result<DatasetWriter, SimError> {
+                let mut w = writer;
+                for f in rx {
+                    write_frame(&mut w, f, depth_scale)?;
                 }
-                Ok(())
+                Ok(w)
             });
             for (k, &t) in times[r].iter().enumerate() {
                 let frame = renderer.render_robot(r, k as u64, t);
                 fractions.push(frame.dynamic_fraction());
-                folder.add_frame(k, t, &world.t_world_cam(r, t), &source_rows(&world, &scene, r, t));
-                if tx.send((k, frame)).is_err() {
+                let out = FrameOut { stamp: t, frame, t_world_cam: world.t_world_cam(r, t), sources: source_rows(&world, &scene, r, t) };
+                // A send fails only when the writer stopped on an error, which the join reports.
+                if tx.send(out).is_err() {
                     break;
                 }
                 frames_bar.inc(1);
@@ -177,8 +199,9 @@ pub fn generate(loaded: &LoadedScenario, out: &Path, opts: &Options) -> Result<S
                 Ok(res) => res,
                 Err(p) => std::panic::resume_unwind(p),
             }
-        });
-        writer?;
+        })?;
+        writer.write_audio(0.0, &recordings[r].0)?;
+        writer.finish()?;
         let start = times[r].first().map(|&t| world.t_world_cam(r, t));
         fleet_robots.push(FleetRobot {
             id: robot.id.clone(),
@@ -195,15 +218,9 @@ pub fn generate(loaded: &LoadedScenario, out: &Path, opts: &Options) -> Result<S
             max_dynamic: fractions.iter().cloned().fold(0.0, f64::max),
             clipped_samples: recordings[r].1,
         });
-        folders.push(folder);
     }
     frames_bar.finish_and_clear();
     let render_seconds = t_render.elapsed().as_secs_f64();
-
-    let channels = world.device.microphones.positions.len() as u16;
-    for (r, folder) in folders.into_iter().enumerate() {
-        folder.finish(&calibration(&world, r), &recordings[r].0, channels, sc.audio.sample_rate, 0.0)?;
-    }
-    dataset::write_fleet(out, &FleetConfig { name: sc.name.clone(), known_starts: false, robots: fleet_robots })?;
+    write_fleet_config(out, &FleetConfig { name: sc.name.clone(), known_starts: false, robots: fleet_robots })?;
     Ok(Summary { robots: summaries, render_seconds, audio_seconds, speech_from: scene.speech_source.clone() })
 }

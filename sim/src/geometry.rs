@@ -74,14 +74,36 @@ pub struct LocalHit {
 }
 
 /// Intersects a ray (origin `o`, unit direction `d`, local frame) with a shape, nearest hit beyond `t_min`.
-#[inline]
+#[inline(always)]
 pub fn intersect(shape: &Shape, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<LocalHit> {
     match *shape {
-        Shape::Box { half } => intersect_box(half, o, d, t_min),
-        Shape::Cylinder { radius, half_height } => intersect_cylinder(radius, half_height, o, d, t_min),
+        Shape::Box { half } => {
+            if misses_sphere(o, d, half[0] * half[0] + half[1] * half[1] + half[2] * half[2]) {
+                None
+            } else {
+                intersect_box(half, o, d, t_min)
+            }
+        }
+        Shape::Cylinder { radius, half_height } => {
+            if misses_sphere(o, d, radius * radius + half_height * half_height) {
+                None
+            } else {
+                intersect_cylinder(radius, half_height, o, d, t_min)
+            }
+        }
         Shape::Sphere { radius } => intersect_sphere(radius, o, d, t_min),
         Shape::Room { size } => intersect_room(size, o, d),
     }
+}
+
+/// Whether the ray certainly misses the sphere of squared radius `r2` around the local origin, which bounds the
+/// shape: a cheap rejection without divisions for the many rays that pass by.
+#[inline]
+fn misses_sphere(o: &Vector3<f64>, d: &Vector3<f64>, r2: f64) -> bool {
+    let b = o.dot(d);
+    let c = o.norm_squared() - r2;
+    // Outside the sphere and heading away, or the line passes outside it.
+    (c > 0.0 && b > 0.0) || b * b < c
 }
 
 #[inline]
@@ -98,7 +120,8 @@ fn intersect_box(half: [f64; 3], o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64)
     }
     let t_near = near[0].max(near[1]).max(near[2]);
     // Rays starting inside a solid see nothing of it (bodies never contain cameras except their own).
-    if !(t_near <= t_far) || t_near < t_min {
+    // NaN slab bounds (a ray exactly on a face plane) also miss.
+    if !matches!(t_near.partial_cmp(&t_far), Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)) || t_near < t_min {
         return None;
     }
     let axis = if t_near == near[0] { 0 } else if t_near == near[1] { 1 } else { 2 };

@@ -4,12 +4,12 @@
 //! robots of several types carrying the device of `configs/azure_kinect.toml` along waypoint paths, walking
 //! people, and the sounds they make. [`generate::generate`] renders every robot's colour, depth and mask images
 //! at the camera rate ([`render`]), simulates what every robot's microphone array records in the reverberant
-//! room ([`audio`]), and writes the dataset format of the design document ([`dataset`]) with ground truth.
+//! room ([`audio`]), and writes the dataset format of the design document with af-common's dataset writer,
+//! with ground truth.
 //! Everything random comes from ChaCha streams derived from one seed ([`rng`]), so a seed gives the same bytes.
 
 pub mod audio;
 pub mod bench;
-pub mod dataset;
 pub mod generate;
 pub mod map;
 pub mod geometry;
@@ -55,4 +55,7 @@ pub enum SimError {
     Audio { path: PathBuf, message: String },
     #[error("{path}: {message}")]
     Write { path: PathBuf, message: String },
+    /// Writing the dataset (af-common's writer) failed.
+    #[error(transparent)]
+    Dataset(#[from] af_common::dataset::DatasetError),
 }

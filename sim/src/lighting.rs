@@ -210,8 +210,8 @@ mod tests {
             seed: 9,
         };
         let maps = bake(&prim, &lighting);
-        for face in 0..FACES {
-            let m = maps[face].as_ref().unwrap();
+        for (face, m) in maps.iter().enumerate() {
+            let m = m.as_ref().unwrap();
             let (u, v) = (0.33, 0.41);
             let (p, n) = face_point(&prim.shape, face, u, v);
             let direct = lighting.irradiance(&(prim.t_world_local * p), &(prim.t_world_local.rotation * n))

@@ -99,7 +99,7 @@ fn main() -> anyhow::Result<()> {
         Command::Check { scenario, seed, step, map, timeline } => {
             let loaded = LoadedScenario::load(&scenario)?;
             let world = World::build(&loaded, seed.unwrap_or(loaded.scenario.seed))?;
-            println!("{}: valid; {} robots, {} people, {} sources", scenario.display(), world.robots.len(), world.people.len(), world.sources.len());
+            println!("{}: valid; robots: {}, people: {}, sound sources: {}", scenario.display(), world.robots.len(), world.people.len(), world.sources.len());
             anyhow::ensure!(step > 0.0, "--step must be positive");
             if let Some(m) = &map {
                 af_sim::map::write_map(&world, m)?;
@@ -122,7 +122,8 @@ fn main() -> anyhow::Result<()> {
                     rgb[3 * i] = rgb[3 * i].saturating_add(90);
                 }
             }
-            af_sim::dataset::write_png(&out, f.width, f.height, af_sim::dataset::PngData::Rgb8(&rgb))?;
+            let img = image::RgbImage::from_raw(f.width as u32, f.height as u32, rgb).context("frame buffer size")?;
+            img.save(&out).with_context(|| format!("writing {}", out.display()))?;
             println!("{robot} at {time} s: moving bodies cover {:.1} % of the image; written to {}", 100.0 * f.dynamic_fraction(), out.display());
         }
         Command::Bench { scenario, frames, seed } => {

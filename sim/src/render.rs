@@ -271,6 +271,7 @@ impl<'w> Renderer<'w> {
     }
 
     /// One depth measurement from the true z, the cosine of the incidence angle and the 4 neighbours' z.
+    #[inline(always)]
     fn sense_depth(&self, z: f32, cos_inc: f32, neighbours: [f32; 4], rng: &mut rand_chacha::ChaCha8Rng, g: &mut FastNormal) -> u16 {
         let n = &self.noise;
         // Draw the same number of random values for every pixel so a row's stream stays aligned.
@@ -383,7 +384,7 @@ impl<'w> Renderer<'w> {
         Vector3::new((x - self.cam.cx) / self.cam.fx, (y - self.cam.cy) / self.cam.fy, 1.0).normalize()
     }
 
-    #[inline]
+    #[inline(always)]
     fn trace(&self, fd: &FrameData, d: &Vector3<f64>, x: f64, y: f64) -> Option<Hit> {
         let tx = ((x.max(0.0) as usize) / TILE).min(fd.tiles_x - 1);
         let ty = ((y.max(0.0) as usize) / TILE).min(fd.tiles_y - 1);
@@ -449,7 +450,7 @@ impl<'w> Renderer<'w> {
         ([colour[0] * vig, colour[1] * vig, colour[2] * vig], z, cos_inc, dynamic)
     }
 
-    #[inline]
+    #[inline(always)]
     fn shade(&self, fd: &FrameData, d: &Vector3<f64>, h: &Hit) -> [f32; 3] {
         let p = &fd.prims[h.prim];
         let n_l = h.local.normal;

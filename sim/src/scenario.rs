@@ -70,7 +70,8 @@ pub struct RenderConfig {
     pub threads: usize,
     /// Colour samples per pixel along each axis (1 = one ray per pixel; 2 = 4 rays, anti-aliased edges).
     pub supersample: u32,
-    /// Side of baked pattern textures, texels (a power of two).
+    /// Largest side of a baked texture, texels (a power of two). Patterns get texels of about 4 mm over their
+    /// tile and posters about 2 mm (at most half this size), so smaller textures only cost sharpness up close.
     pub texture_size: u32,
     /// Light reaching every surface regardless of the lamps, as a fraction of white.
     pub ambient: f64,
@@ -129,8 +130,8 @@ impl Default for DepthNoiseConfig {
             sigma_base_mm: 1.5,
             sigma_quad_mm: 2.5,
             sigma_ref_m: 0.5,
-            grazing_start_deg: 70.0,
-            grazing_end_deg: 84.0,
+            grazing_start_deg: 75.0,
+            grazing_end_deg: 87.0,
             edge_jump: 0.04,
             edge_dropout: 0.5,
             dropout: 0.001,

@@ -92,10 +92,10 @@ impl Texture {
     #[inline]
     pub fn sample(&self, u: f64, v: f64, footprint: f64) -> [f32; 3] {
         let lod = rough_log2((footprint * self.inv_texel).max(1e-9)).clamp(0.0, (self.levels.len() - 1) as f64);
-        // Blend two levels only in the middle half between them ("brilinear" filtering): nearly the look of
-        // trilinear filtering at about three quarters of its cost.
+        // Blend two levels only in the middle 40 % between them ("brilinear" filtering): nearly the look of
+        // trilinear filtering, with one bilinear lookup for most pixels.
         let l0 = lod as usize;
-        let f = (((lod - l0 as f64) - 0.25) * 2.0).clamp(0.0, 1.0) as f32;
+        let f = (((lod - l0 as f64) - 0.3) * 2.5).clamp(0.0, 1.0) as f32;
         if f <= 0.0 || l0 + 1 >= self.levels.len() {
             return self.bilinear(l0, u, v);
         }
@@ -600,5 +600,31 @@ mod tests {
             let inner = (1..n).map(|i| col(i - 1, i)).fold(0.0f32, f32::max);
             assert!(seam <= 1.2 * inner, "{p:?}: seam {seam} vs interior {inner}");
         }
+    }
+
+    #[test]
+    fn image_materials_map_the_picture_onto_the_face() {
+        // A 2x2 picture: red, green on top; blue, white below. On a face, v grows upwards.
+        let dir = std::env::temp_dir().join(format!("af-sim-img-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut img = image::RgbImage::new(2, 2);
+        img.put_pixel(0, 0, image::Rgb([255, 0, 0]));
+        img.put_pixel(1, 0, image::Rgb([0, 255, 0]));
+        img.put_pixel(0, 1, image::Rgb([0, 0, 255]));
+        img.put_pixel(1, 1, image::Rgb([255, 255, 255]));
+        img.save(dir.join("p.png")).unwrap();
+        let mut m = material(Pattern::Image);
+        // The file itself, or a folder to pick a picture from.
+        for path in ["p.png", "."] {
+            m.image = Some(path.into());
+            let t = bake(&m, 64, 1, 0, Some([2.0, 1.0]), &dir).unwrap();
+            let at = |u: f64, v: f64| t.sample(u, v, 1e-4);
+            let (tl, tr, bl, br) = (at(0.3, 0.8), at(1.7, 0.8), at(0.3, 0.2), at(1.7, 0.2));
+            assert!(tl[0] > 0.9 && tl[1] < 0.1, "top left {tl:?}");
+            assert!(tr[1] > 0.9 && tr[0] < 0.1, "top right {tr:?}");
+            assert!(bl[2] > 0.9 && bl[0] < 0.1, "bottom left {bl:?}");
+            assert!(br.iter().all(|&c| c > 0.9), "bottom right {br:?}");
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

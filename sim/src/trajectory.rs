@@ -126,10 +126,10 @@ impl Trajectory {
             t += dt_move.max(dyaw / limits.max_yaw_rate);
             let p = &path[i];
             samples.push(Sample { t, state: State { x: p.pos[0], y: p.pos[1], yaw: p.heading, speed: v[i], distance: p.s } });
-            if let Some(w) = p.waypoint {
-                if p.stop {
-                    stop(&mut samples, &mut t, waypoints[w], p.heading, limits);
-                }
+            if let Some(w) = p.waypoint
+                && p.stop
+            {
+                stop(&mut samples, &mut t, waypoints[w], p.heading, limits);
             }
         }
         Ok(Self { samples, length })

@@ -4,7 +4,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use af_common::config::{Calibration, FleetConfig, parse};
+use af_common::dataset::Fleet;
 use af_sim::{LoadedScenario, Options, World};
 
 fn scenario_text(threads: usize) -> String {
@@ -38,16 +38,6 @@ fn all_files(root: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
     out
 }
 
-fn timed_lines(text: &str) -> Vec<(f64, String)> {
-    text.lines()
-        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-        .map(|l| {
-            let (t, rest) = l.split_once(' ').unwrap();
-            (t.parse().unwrap(), rest.to_string())
-        })
-        .collect()
-}
-
 #[test]
 fn dataset_format_and_reproducibility() {
     let (d1, d2, d3) = (tempdir("a"), tempdir("b"), tempdir("c"));
@@ -66,87 +56,67 @@ fn dataset_format_and_reproducibility() {
     assert_ne!(f1[Path::new("a/rgb.txt")], f3[Path::new("a/rgb.txt")]);
     assert_ne!(f1[Path::new("a/audio.wav")], f3[Path::new("a/audio.wav")]);
 
-    // Format.
+    // Format: read back with af-common's reader, which checks every file, list, type and size.
     let loaded = load(2);
     let world = World::build(&loaded, 7).unwrap();
-    let fleet: FleetConfig = parse(std::str::from_utf8(&f1[Path::new("fleet.toml")]).unwrap(), Path::new("fleet.toml")).unwrap();
-    assert_eq!(fleet.name, "small");
-    assert!(!fleet.known_starts);
-    assert_eq!(fleet.robots.iter().map(|r| r.id.as_str()).collect::<Vec<_>>(), ["a", "b"]);
-    for (ri, r) in fleet.robots.iter().enumerate() {
+    let fleet = Fleet::open(&d1).unwrap();
+    assert_eq!(fleet.config.name, "small");
+    assert!(!fleet.config.known_starts);
+    assert_eq!(fleet.robots.iter().map(|m| m.robot.id.as_str()).collect::<Vec<_>>(), ["a", "b"]);
+    for (ri, member) in fleet.robots.iter().enumerate() {
         let robot = &world.robots[ri];
-        let dir = d1.join(&r.id);
-        assert_eq!(r.folder.as_deref(), Some(Path::new(&r.id)));
-        let cal: Calibration = af_common::config::load(dir.join("calibration.toml")).unwrap();
+        let ds = &member.dataset;
+        assert_eq!(member.robot.folder.as_deref(), Some(Path::new(&robot.id)));
+        assert_eq!(member.robot.footprint, robot.config.footprint);
+        let cal = ds.calibration();
         assert_eq!(cal.robot.id, robot.id);
-        assert_eq!(cal.robot.footprint, robot.config.footprint);
-        assert_eq!(r.footprint, robot.config.footprint);
         assert_eq!(cal.camera, world.device.camera);
         let mics = cal.microphones.as_ref().unwrap();
         assert_eq!(mics.sample_rate, 16000);
         assert_eq!(mics.positions, world.device.microphones.positions);
         assert_eq!(cal.t_cam_mic, Some(world.device.t_cam_mic));
 
-        let rgb = timed_lines(&std::fs::read_to_string(dir.join("rgb.txt")).unwrap());
-        let depth = timed_lines(&std::fs::read_to_string(dir.join("depth.txt")).unwrap());
-        let masks = timed_lines(&std::fs::read_to_string(dir.join("masks.txt")).unwrap());
-        let gt = timed_lines(&std::fs::read_to_string(dir.join("groundtruth.txt")).unwrap());
-        assert_eq!(rgb.len(), 12, "0.4 s at 30 Hz");
-        assert!(rgb.windows(2).all(|w| ((w[1].0 - w[0].0) - 1.0 / 30.0).abs() < 2e-6));
-        for (k, (t, path)) in rgb.iter().enumerate() {
-            assert_eq!(depth[k].0, *t);
-            assert_eq!(masks[k].0, *t);
-            assert_eq!(gt[k].0, *t);
-            let img = image::open(dir.join(path)).unwrap();
-            assert_eq!(img.color(), image::ColorType::Rgb8);
-            assert_eq!((img.width(), img.height()), (640, 480));
-            let d = image::open(dir.join(&depth[k].1)).unwrap();
-            assert_eq!(d.color(), image::ColorType::L16);
-            let d16 = d.to_luma16();
-            // Valid depth lies within the sensor range, in millimetres.
-            assert!(d16.pixels().all(|p| p[0] == 0 || (500..=5500).contains(&p[0])));
-            let m = image::open(dir.join(&masks[k].1)).unwrap();
-            assert_eq!(m.color(), image::ColorType::L8);
-            assert!(m.to_luma8().pixels().all(|p| p[0] == 0 || p[0] == 255));
+        assert_eq!(ds.len(), 12, "0.4 s at 30 Hz");
+        let stamps: Vec<f64> = ds.frames().iter().map(|f| f.stamp).collect();
+        assert!(stamps.windows(2).all(|w| ((w[1] - w[0]) - 1.0 / 30.0).abs() < 1e-9));
+        for i in 0..ds.len() {
+            let f = ds.frame(i).unwrap();
+            assert_eq!((f.rgb.width(), f.rgb.height()), (640, 480));
+            assert_eq!(f.depth_stamp, f.stamp);
+            // Valid depth lies within the sensor range, in millimetre steps.
+            for &d in &f.depth.data {
+                assert!(d == 0.0 || ((0.5..=5.5).contains(&d) && ((d as f64 * 1000.0) - (d as f64 * 1000.0).round()).abs() < 1e-3));
+            }
+            let mask = ds.mask(i).unwrap().unwrap();
+            assert!(mask.pixels().all(|p| p[0] == 0 || p[0] == 255));
             // Ground truth is T_world_cam of the world at that time.
-            let v: Vec<f64> = gt[k].1.split_whitespace().map(|x| x.parse().unwrap()).collect();
-            let truth = world.t_world_cam(ri, *t);
-            assert!((truth.translation.vector - nalgebra::Vector3::new(v[0], v[1], v[2])).norm() < 1e-5);
-            let q = nalgebra::UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(v[6], v[3], v[4], v[5]));
-            assert!(q.angle_to(&truth.rotation) < 1e-5);
+            let truth = world.t_world_cam(ri, f.stamp);
+            let gt = f.t_world_cam.unwrap();
+            assert!((truth.translation.vector - gt.translation.vector).norm() < 1e-9);
+            assert!(truth.rotation.angle_to(&gt.rotation) < 1e-9);
         }
         // The start pose in fleet.toml is the first frame's.
-        let start = r.start.unwrap().to_isometry();
-        assert!((start.translation.vector - world.t_world_cam(ri, rgb[0].0).translation.vector).norm() < 1e-6);
+        let start = member.robot.start.unwrap().to_isometry();
+        assert!((start.translation.vector - world.t_world_cam(ri, stamps[0]).translation.vector).norm() < 1e-9);
 
-        let wav = hound::WavReader::open(dir.join("audio.wav")).unwrap();
-        let spec = wav.spec();
-        assert_eq!((spec.channels, spec.sample_rate, spec.bits_per_sample), (7, 16000, 16));
-        assert_eq!(wav.duration(), 6400);
-        let audio_txt = std::fs::read_to_string(dir.join("audio.txt")).unwrap();
-        let start: f64 = audio_txt.lines().find(|l| !l.starts_with('#')).unwrap().trim().parse().unwrap();
-        assert_eq!(start, 0.0);
+        let audio = ds.audio().unwrap();
+        assert_eq!((audio.channels, audio.sample_rate, audio.bits_per_sample, audio.frames), (7, 16000, 16, 6400));
+        assert_eq!(audio.start, 0.0);
 
-        let csv = std::fs::read_to_string(dir.join("sources.csv")).unwrap();
-        let mut lines = csv.lines();
-        assert_eq!(lines.next(), Some("time_s,source,azimuth_deg,distance_m,in_view"));
-        let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+        let rows = ds.sources().unwrap();
         assert!(!rows.is_empty());
-        for row in &rows {
-            let (t, name, az, dist) = (row[0].parse::<f64>().unwrap(), row[1], row[2].parse::<f64>().unwrap(), row[3].parse::<f64>().unwrap());
-            assert!(rgb.iter().any(|(ft, _)| (ft - t).abs() < 1e-9), "row time {t} is not a frame time");
-            assert!(az > -180.0 && az <= 180.0);
-            assert!(!name.starts_with(&format!("{}.", r.id)), "a robot's own sources are not listed");
+        for row in rows {
+            assert!(stamps.contains(&row.time), "row time {} is not a frame time", row.time);
+            assert!(!row.source.starts_with(&format!("{}.", robot.id)), "a robot's own sources are not listed");
             // Azimuth and distance from the source's world position and the array pose.
-            let s = world.sources.iter().find(|s| s.name == name).unwrap();
-            let p = world.t_world_mic(ri, t).inverse() * world.source_position(s, t);
-            assert!((p.coords.norm() - dist).abs() < 1e-3);
+            let s = world.sources.iter().find(|s| s.name == row.source).unwrap();
+            let p = world.t_world_mic(ri, row.time).inverse() * world.source_position(s, row.time);
+            assert!((p.coords.norm() - row.distance_m).abs() < 1e-9);
             let mut want = p.y.atan2(p.x).to_degrees();
             if want <= -180.0 {
                 want += 360.0;
             }
-            assert!((want - az).abs() < 1e-2);
-            assert!(row[4] == "0" || row[4] == "1");
+            assert!((want - row.azimuth_deg).abs() < 1e-9);
         }
     }
     for d in [d1, d2, d3] {

@@ -68,7 +68,13 @@ impl Proc {
     /// Starts `exe args...`; stderr goes to this process's stderr with the name in front of nothing
     /// (it is already labelled by the child's log lines).
     pub fn spawn(name: &str, exe: &Path, args: &[String]) -> Proc {
+        Self::spawn_in(name, exe, args, &std::env::current_dir().unwrap_or_else(|_| PathBuf::from(".")))
+    }
+
+    /// Like [`Proc::spawn`], in working directory `dir` (where relative config paths resolve).
+    pub fn spawn_in(name: &str, exe: &Path, args: &[String], dir: &Path) -> Proc {
         let mut child = Command::new(exe)
+            .current_dir(dir)
             .args(args)
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())

@@ -6,10 +6,13 @@
 //!   plane): the prior that needs no sound.
 //! - [`mask`]: the union of both, dilated by a margin; depth is invalidated under it and no features are
 //!   extracted there.
+//! - [`export`]: the odometry's keyframes numbered per epoch and linked by odometry edges, as the fleet link
+//!   and keyframe logs carry them.
 //! - [`replay`]: a dataset folder replayed in time order, audio fed to SSL on the images' clock, masks built per
 //!   frame and the RGB-D odometry run on the masked frames.
 
 pub mod azimuth;
+pub mod export;
 pub mod mask;
 pub mod peers;
 pub mod replay;
@@ -17,4 +20,5 @@ pub mod replay;
 pub use azimuth::{Band, Column, azimuth_to_column, region_to_band};
 pub use mask::Mask;
 pub use peers::{PeerBox, project_box};
-pub use replay::{MaskConfig, MaskMode, ReplayError, ReplayOptions, ReplayResult, VoConfig, replay};
+pub use export::{KeyframeExporter, hello_from_calibration};
+pub use replay::{MaskConfig, MaskMode, NoHooks, ReplayError, ReplayHooks, ReplayOptions, ReplayResult, VoConfig, replay, replay_with};

@@ -24,12 +24,14 @@ use af_common::dataset::{Dataset, DatasetError, Fleet, FrameRange, OpenOptions, 
 use af_common::se3;
 use af_common::tum::{Trajectory, TrajectoryError};
 use af_ssl::{Localizer, Peak, SslConfig, SslError};
-use af_vo::{KeyframeRecord, Pinhole, TrackState, Tracker, TrackerConfig, VoError};
+use af_common::protocol::{Keyframe, KeyframeId};
+use af_vo::{FrameResult, KeyframeRecord, Pinhole, TrackState, Tracker, TrackerConfig, VoError};
 use image::GrayImage;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
 use super::azimuth::region_to_band;
+use super::export::KeyframeExporter;
 use super::mask::Mask;
 use super::peers::{PeerBox, project_box};
 
@@ -136,7 +138,38 @@ pub struct ReplayOptions {
     pub ssl: SslConfig,
     /// Only these frames of the sequence.
     pub frames: Option<FrameRange>,
+    /// Peers come from [`ReplayHooks::peers`] (the live fleet state) instead of the sibling robots'
+    /// ground truth.
+    pub live_peers: bool,
 }
+
+/// What a replay reports to, and asks of, the agent around it. Offline (`af-agent vo`) nothing is needed;
+/// the live agent (`af-agent run`) paces the frames, sends keyframes and poses over the fleet link and
+/// takes its peers from the server's fleet state.
+pub trait ReplayHooks {
+    /// Called before each frame is processed; may block to pace the replay in real time.
+    fn before_frame(&mut self, _stamp: f64) -> Result<(), ReplayError> {
+        Ok(())
+    }
+    /// This camera's world pose and the peers' boxes at `stamp`, given the odometry's latest pose; `None`
+    /// while the robot is not in the world frame. Only asked with [`ReplayOptions::live_peers`].
+    fn peers(&mut self, _stamp: f64, _epoch: u32, _t_odom_cam: &Isometry3<f64>) -> Option<(Isometry3<f64>, Vec<PeerBox>)> {
+        None
+    }
+    /// Every tracked (or lost) frame.
+    fn frame(&mut self, _result: &FrameResult) -> Result<(), ReplayError> {
+        Ok(())
+    }
+    /// Every new keyframe, numbered per epoch, as the fleet link carries it.
+    fn keyframe(&mut self, _id: KeyframeId, _keyframe: &Keyframe) -> Result<(), ReplayError> {
+        Ok(())
+    }
+}
+
+/// Hooks that do nothing: the offline replay.
+pub struct NoHooks;
+
+impl ReplayHooks for NoHooks {}
 
 #[derive(Debug, thiserror::Error)]
 pub enum ReplayError {
@@ -156,6 +189,9 @@ pub enum ReplayError {
     Mode { dir: PathBuf, message: String },
     #[error("trajectory: {0}")]
     Trajectory(#[from] TrajectoryError),
+    /// The agent around the replay failed (fleet link, keyframe log).
+    #[error("{0}")]
+    Hook(String),
 }
 
 /// Per-frame outcome.
@@ -228,6 +264,11 @@ pub fn gray_from_rgb(rgb: &[u8]) -> Vec<u8> {
 
 /// Replays the dataset in `dir`.
 pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayError> {
+    replay_with(dir, opts, &mut NoHooks)
+}
+
+/// Replays the dataset in `dir`, reporting to `hooks`.
+pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks) -> Result<ReplayResult, ReplayError> {
     let mode = opts.mode;
     let cfg = &opts.config;
     let dataset = Dataset::open_with(dir, &OpenOptions { frames: opts.frames, ..OpenOptions::default() })?;
@@ -239,8 +280,9 @@ pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayEr
         SslOpenError::Missing(m) => mode_err(m),
         SslOpenError::Ssl(e) => ReplayError::Ssl(e),
     })?) } else { None };
-    let peers = if mode.uses_peers() { peer_tracks(dir, &dataset)? } else { Vec::new() };
-    if mode.uses_peers() && !dataset.has_ground_truth() {
+    let offline_peers = mode.uses_peers() && !opts.live_peers;
+    let peers = if offline_peers { peer_tracks(dir, &dataset)? } else { Vec::new() };
+    if offline_peers && !dataset.has_ground_truth() {
         return Err(mode_err("--mask peers needs groundtruth.txt: offline, the robot's own camera pose comes from it".into()));
     }
     if mode == MaskMode::Oracle && dataset.frames().iter().all(|f| f.mask_path.is_none()) {
@@ -255,6 +297,8 @@ pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayEr
     let (mut track_s, mut mask_s) = (0.0, 0.0);
     let wall = Instant::now();
     let want_oracle = mode == MaskMode::Oracle;
+    let mut exporter = KeyframeExporter::new();
+    let mut last_pose = (0u32, Isometry3::identity());
 
     let outcome: Result<(), ReplayError> = std::thread::scope(|scope| {
         let (tx, rx) = mpsc::sync_channel::<Result<(RgbdFrame, Option<GrayImage>), DatasetError>>(4);
@@ -273,6 +317,7 @@ pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayEr
             if i < 10 {
                 check_depth_scale(&frame, &cal, &dataset.frames()[i].depth_path)?;
             }
+            hooks.before_frame(frame.stamp)?;
             let t0 = Instant::now();
             let gray = gray_from_rgb(frame.rgb.as_raw());
             let use_mask = mode != MaskMode::None;
@@ -286,6 +331,17 @@ pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayEr
                         for p in peaks {
                             let b = region_to_band(p.left_deg, p.azimuth_deg, p.right_deg, depth, &cam, &t_cam_mic, cfg.masks.border_px);
                             mask.fill_columns(b.u0, b.u1);
+                        }
+                    }
+                }
+                if mode.uses_peers() && opts.live_peers {
+                    if let Some((own, boxes)) = hooks.peers(frame.stamp, last_pose.0, &last_pose.1) {
+                        for b in &boxes {
+                            if let Some(poly) = project_box(&cam, &own, b) {
+                                part.clear();
+                                part.fill_convex_polygon(&poly);
+                                mask.union(&part);
+                            }
                         }
                     }
                 }
@@ -319,6 +375,13 @@ pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayEr
             mask_s += (t1 - t0).as_secs_f64();
             track_s += (t2 - t1).as_secs_f64();
             trajectory.push(frame.stamp, r.t_odom_cam)?;
+            last_pose = (r.epoch, r.t_odom_cam);
+            hooks.frame(&r)?;
+            if let Some(kf) = r.keyframe.and_then(|id| tracker.map().keyframe(id)) {
+                let fraction = if use_mask { mask.fraction() } else { 0.0 };
+                let (id, wire) = exporter.export(r.epoch, kf, &cal.camera, fraction);
+                hooks.keyframe(id, &wire)?;
+            }
             records.push(FrameRecord {
                 index: frame.index,
                 stamp: frame.stamp,

@@ -86,7 +86,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 /// What the link is doing, for logs, tests and the agent's own status.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct LinkStatus {
-    /// Whether the session is connected to a router.
+    /// Whether the session is connected to a router and the server's keyframe subscription is known.
     pub connected: bool,
     /// Times the session (re)connected.
     pub connections: u64,
@@ -432,7 +432,11 @@ fn link_thread(shared: &Arc<Shared>, wake: &Sender<Wake>, rx: &Receiver<Wake>) {
         }
         if last_poll.elapsed() >= poll {
             last_poll = Instant::now();
-            let connected = s.session.info().routers_zid().wait().next().is_some();
+            // Connected means a router is there and the server's subscription is known on this side:
+            // right after (re)connecting, zenoh drops publications until the router's declarations
+            // arrive, and keyframes sent then would only come back after a resend timeout.
+            let connected = s.session.info().routers_zid().wait().next().is_some()
+                && s.keyframes.matching_status().wait().is_ok_and(|m| m.matching());
             let was = lock(&shared.status).connected;
             if connected != was {
                 let mut status = lock(&shared.status);

@@ -62,23 +62,34 @@ pub struct StreamArgs {
 impl StreamArgs {
     /// The configuration file with the command-line overrides applied and checked.
     pub fn load(&self) -> anyhow::Result<AgentConfig> {
-        let mut config: AgentConfig = af_common::config::load(&self.config)?;
-        if let Some(r) = &self.robot {
-            config.robot = r.clone();
-        }
-        if let Some(f) = &self.fleet {
-            config.fleet = f.clone();
-        }
-        if !self.connect.is_empty() {
-            config.zenoh.connect = self.connect.clone();
-        }
-        if let Some(o) = &self.outbox {
-            config.outbox.path = o.clone();
-        }
-        af_common::config::Validate::validate(&config)
-            .map_err(|(key, reason)| anyhow::anyhow!("{}: {key}: {reason}", self.config.display()))?;
-        Ok(config)
+        load_agent_config(&self.config, self.robot.as_deref(), self.fleet.as_deref(), &self.connect, self.outbox.as_deref())
     }
+}
+
+/// The agent configuration file with command-line overrides applied and checked.
+pub fn load_agent_config(
+    path: &std::path::Path,
+    robot: Option<&str>,
+    fleet: Option<&str>,
+    connect: &[String],
+    outbox: Option<&std::path::Path>,
+) -> anyhow::Result<AgentConfig> {
+    let mut config: AgentConfig = af_common::config::load(path)?;
+    if let Some(r) = robot {
+        config.robot = r.to_string();
+    }
+    if let Some(f) = fleet {
+        config.fleet = f.to_string();
+    }
+    if !connect.is_empty() {
+        config.zenoh.connect = connect.to_vec();
+    }
+    if let Some(o) = outbox {
+        config.outbox.path = o.to_path_buf();
+    }
+    af_common::config::Validate::validate(&config)
+        .map_err(|(key, reason)| anyhow::anyhow!("{}: {key}: {reason}", path.display()))?;
+    Ok(config)
 }
 
 /// Runs `af-agent stream`.

@@ -20,20 +20,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::VoError;
 
-/// A 256-bit rotated BRIEF descriptor.
-pub type Descriptor = [u8; 32];
+pub use af_common::descriptor::{Descriptor, hamming};
 
-/// Hamming distance between two descriptors.
-#[inline]
-pub fn hamming(a: &Descriptor, b: &Descriptor) -> u32 {
-    let mut d = 0;
-    for i in 0..4 {
-        let x = u64::from_ne_bytes(a[i * 8..i * 8 + 8].try_into().unwrap_or([0; 8]));
-        let y = u64::from_ne_bytes(b[i * 8..i * 8 + 8].try_into().unwrap_or([0; 8]));
-        d += (x ^ y).count_ones();
-    }
-    d
-}
 
 /// Feature extraction settings (the `[orb]` table of the VO configuration).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -428,15 +416,6 @@ mod tests {
         img
     }
 
-    #[test]
-    fn hamming_counts_bits() {
-        let a = [0u8; 32];
-        let mut b = [0u8; 32];
-        b[0] = 0b1011;
-        b[31] = 0x80;
-        assert_eq!(hamming(&a, &b), 4);
-        assert_eq!(hamming(&b, &b), 0);
-    }
 
     #[test]
     fn features_fill_quota_and_spread_over_image_and_levels() {

@@ -25,7 +25,7 @@ pub use graph::{Edge, PoseGraph, PoseGraph2, PoseGraph3};
 pub use kernel::Kernel;
 pub use key::NodeKey;
 pub use lie::{ErrorModel, GraphPose};
-pub use optimize::{Method, Optimizer, OptimizerOptions, Report, Termination};
+pub use optimize::{Damping, Method, Optimizer, OptimizerOptions, Report, Termination};
 
 /// Errors of graph construction and optimisation.
 #[derive(Debug, thiserror::Error)]

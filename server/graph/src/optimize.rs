@@ -10,13 +10,34 @@ use crate::solver::LinearSystem;
 /// Nonlinear least-squares method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Method {
-    /// Damped steps `(H + lambda diag(H)) d = -g`. The damping follows the gain ratio (Nielsen's update), but may
-    /// fall tenfold after a good step: pose graphs have weak directions (long corridors) whose convergence a
-    /// slowly shrinking damping holds back.
+    /// Damped steps `(H + D) d = -g` with the damping `D` of [`OptimizerOptions::damping`].
     #[default]
     LevenbergMarquardt,
     /// Undamped steps; stops (and keeps the previous estimate) if a step raises the cost.
     GaussNewton,
+}
+
+/// Levenberg-Marquardt damping and its schedule.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Damping {
+    /// `D = lambda I`; lambda is divided by `factor` after an accepted step and multiplied by it after a
+    /// rejected one. With `initial = 1e-5, factor = 10` this is GTSAM's `LevenbergMarquardtParams` default,
+    /// so the iterates follow GTSAM's step for step (the linearisation is the same).
+    Identity { initial: f64, factor: f64 },
+    /// `D = lambda diag(H)` (Marquardt's scale-invariant form; the diagonal clamped to `[1e-6, 1e32]`) with
+    /// the gain-ratio update of Nielsen, allowed to fall tenfold after a very good step: pose graphs have weak
+    /// directions (long corridors) whose convergence a slowly shrinking damping holds back. For graphs whose
+    /// units differ wildly between variables.
+    Diagonal { initial: f64 },
+}
+
+impl Default for Damping {
+    fn default() -> Self {
+        Damping::Identity {
+            initial: 1e-5,
+            factor: 10.0,
+        }
+    }
 }
 
 /// Optimiser settings.
@@ -33,9 +54,7 @@ pub struct OptimizerOptions {
     pub absolute_cost: f64,
     /// Converged when no step component exceeds this (metres / radians).
     pub step_tolerance: f64,
-    /// First Levenberg-Marquardt damping, relative to the Hessian diagonal. Small: from the usual odometry
-    /// initial guesses Gauss-Newton steps are good, and a bad step only costs a retry with more damping.
-    pub initial_lambda: f64,
+    pub damping: Damping,
     /// Threads for the factorisation; 1 runs sequentially.
     pub threads: usize,
 }
@@ -49,7 +68,7 @@ impl Default for OptimizerOptions {
             relative_decrease: 1e-5,
             absolute_cost: 1e-12,
             step_tolerance: 1e-10,
-            initial_lambda: 1e-8,
+            damping: Damping::default(),
             threads: 1,
         }
     }
@@ -174,9 +193,10 @@ impl<const D: usize> Optimizer<D> {
             return Ok(report);
         }
         let mut cost = initial_cost;
-        let mut lambda = match opts.method {
-            Method::LevenbergMarquardt => opts.initial_lambda,
-            Method::GaussNewton => 0.0,
+        let (mut lambda, relative) = match (opts.method, opts.damping) {
+            (Method::GaussNewton, _) => (0.0, false),
+            (Method::LevenbergMarquardt, Damping::Identity { initial, .. }) => (initial, false),
+            (Method::LevenbergMarquardt, Damping::Diagonal { initial }) => (initial, true),
         };
         let mut nu = 2.0;
         let mut candidate: Vec<P> = graph.poses.clone();
@@ -193,60 +213,64 @@ impl<const D: usize> Optimizer<D> {
                 break;
             }
             loop {
-                let solved = system.solve(lambda)?;
-                if !solved {
-                    if opts.method == Method::GaussNewton && lambda == 0.0 {
-                        // Rank-deficient Gauss-Newton system: the smallest damping that makes it solvable.
-                        lambda = 1e-12;
-                        continue;
+                // Some(cost change) for a step worth taking; None for a failed factorisation or a rejected step,
+                // which is retried with more damping.
+                let step = if system.solve(lambda, relative) {
+                    let mut max_step = 0.0f64;
+                    for (n, pose) in graph.poses.iter().enumerate() {
+                        candidate[n] = match system.var(n) {
+                            Some(v) => {
+                                let d = system.step_of(v);
+                                max_step = max_step.max(d.amax());
+                                pose.retract(&d)
+                            }
+                            None => *pose,
+                        };
                     }
-                    report.rejected_steps += 1;
-                    lambda *= nu;
-                    nu *= 2.0;
-                    if lambda > 1e32 {
-                        report.termination = Termination::NoDecrease;
-                        break 'outer;
-                    }
-                    continue;
-                }
-                let mut max_step = 0.0f64;
-                for (n, pose) in graph.poses.iter().enumerate() {
-                    candidate[n] = match system.var(n) {
-                        Some(v) => {
-                            let d = system.step_of(v);
-                            max_step = max_step.max(d.amax());
-                            pose.retract(&d)
+                    let new_cost = cost_at(graph, &candidate, opts.error_model, weights);
+                    let predicted = system.predicted_decrease();
+                    let actual = cost - new_cost;
+                    if opts.method == Method::GaussNewton {
+                        if new_cost.is_nan() || new_cost > cost {
+                            report.termination = Termination::CostIncreased;
+                            break 'outer;
                         }
-                        None => *pose,
-                    };
-                }
-                let new_cost = cost_at(graph, &candidate, opts.error_model, weights);
-                let predicted = system.predicted_decrease();
-                let actual = cost - new_cost;
-                if opts.method == Method::GaussNewton {
-                    if new_cost.is_nan() || new_cost > cost {
-                        report.termination = Termination::CostIncreased;
-                        break 'outer;
+                        Some((new_cost, actual, max_step))
+                    } else if actual.is_nan() || actual <= 0.0 || predicted <= 0.0 {
+                        if max_step <= opts.step_tolerance {
+                            report.termination = Termination::Converged;
+                            break 'outer;
+                        }
+                        None
+                    } else {
+                        match opts.damping {
+                            Damping::Identity { factor, .. } => lambda /= factor,
+                            Damping::Diagonal { .. } => {
+                                let rho = actual / predicted;
+                                lambda *= (0.1f64).max(1.0 - (2.0 * rho - 1.0).powi(3));
+                                nu = 2.0;
+                            }
+                        }
+                        lambda = lambda.max(1e-12);
+                        Some((new_cost, actual, max_step))
                     }
-                } else if actual.is_nan() || actual <= 0.0 || predicted <= 0.0 {
-                    if max_step <= opts.step_tolerance {
-                        report.termination = Termination::Converged;
-                        break 'outer;
-                    }
-                    report.rejected_steps += 1;
-                    lambda *= nu;
-                    nu *= 2.0;
-                    if lambda > 1e32 {
-                        report.termination = Termination::NoDecrease;
-                        break 'outer;
-                    }
+                } else if opts.method == Method::GaussNewton && lambda == 0.0 {
+                    // Rank-deficient Gauss-Newton system: the smallest damping that makes it solvable.
+                    lambda = 1e-12;
                     continue;
                 } else {
-                    let rho = actual / predicted;
-                    lambda *= (0.1f64).max(1.0 - (2.0 * rho - 1.0).powi(3));
-                    lambda = lambda.max(1e-12);
-                    nu = 2.0;
-                }
+                    None
+                };
+                let Some((new_cost, actual, max_step)) = step else {
+                    report.rejected_steps += 1;
+                    if opts.method == Method::GaussNewton
+                        || !raise(opts.damping, &mut lambda, &mut nu)
+                    {
+                        report.termination = Termination::NoDecrease;
+                        break 'outer;
+                    }
+                    continue;
+                };
                 std::mem::swap(&mut graph.poses, &mut candidate);
                 let previous = cost;
                 cost = new_cost;
@@ -261,6 +285,18 @@ impl<const D: usize> Optimizer<D> {
         report.time = start.elapsed();
         Ok(report)
     }
+}
+
+/// Raises the damping after a failed or rejected step; false once it is hopelessly large.
+fn raise(damping: Damping, lambda: &mut f64, nu: &mut f64) -> bool {
+    match damping {
+        Damping::Identity { factor, .. } => *lambda *= factor,
+        Damping::Diagonal { .. } => {
+            *lambda *= *nu;
+            *nu *= 2.0;
+        }
+    }
+    *lambda <= 1e32
 }
 
 fn edge_weight(kernel_weight: f64, weights: Option<&[f64]>, k: usize) -> f64 {
@@ -348,19 +384,31 @@ mod tests {
     }
 
     #[test]
-    fn consistent_loop_converges_to_zero_cost_with_both_methods_and_models() {
-        for method in [Method::LevenbergMarquardt, Method::GaussNewton] {
+    fn consistent_loop_converges_to_zero_cost_with_every_method_damping_and_model() {
+        let methods = [
+            (Method::LevenbergMarquardt, Damping::default()),
+            (
+                Method::LevenbergMarquardt,
+                Damping::Diagonal { initial: 1e-4 },
+            ),
+            (Method::GaussNewton, Damping::default()),
+        ];
+        for (method, damping) in methods {
             for model in [ErrorModel::Geodesic, ErrorModel::G2o] {
                 let mut g = square3();
                 let opts = OptimizerOptions {
                     method,
+                    damping,
                     error_model: model,
                     ..Default::default()
                 };
                 let mut opt = Optimizer::new(opts);
                 let r = opt.optimize(&mut g).unwrap();
                 assert!(r.initial_cost > 1.0);
-                assert!(r.final_cost < 1e-12, "{method:?} {model:?}: {r:?}");
+                assert!(
+                    r.final_cost < 1e-12,
+                    "{method:?} {damping:?} {model:?}: {r:?}"
+                );
                 assert_eq!(r.termination, Termination::Converged);
                 // The gauge node (smallest key) did not move.
                 assert_eq!(*g.pose(k(0)).unwrap(), square3().poses()[0]);

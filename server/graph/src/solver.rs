@@ -377,18 +377,22 @@ impl<const D: usize> LinearSystem<D> {
         }
     }
 
-    /// Factorises `H + lambda * clamp(diag H)` (Gauss-Newton: `lambda = 0`) and solves for the step
-    /// `-(H + damping)^-1 g` into `self.step`. Returns false when the matrix is not numerically positive
-    /// definite (the caller raises the damping).
-    pub(crate) fn solve(&mut self, lambda: f64) -> Result<bool, GraphError> {
+    /// Factorises `H + lambda I` (or `H + lambda clamp(diag H)` when `relative`; Gauss-Newton: `lambda = 0`)
+    /// and solves for the step `-(H + damping)^-1 g` into `self.step`. Returns false when the matrix is not
+    /// numerically positive definite (the caller raises the damping).
+    pub(crate) fn solve(&mut self, lambda: f64, relative: bool) -> bool {
         let n = self.n();
         if n == 0 {
-            return Ok(true);
+            return true;
         }
         for (k, &s) in self.diag_slots.iter().enumerate() {
             let h = self.values[s];
             self.diagonal[k] = h;
-            self.damping[k] = lambda * h.clamp(1e-6, 1e32);
+            self.damping[k] = if relative {
+                lambda * h.clamp(1e-6, 1e32)
+            } else {
+                lambda
+            };
             self.values[s] = h + self.damping[k];
         }
         let matrix = SparseColMatRef::new(self.pattern.as_ref(), &self.values);
@@ -407,7 +411,7 @@ impl<const D: usize> LinearSystem<D> {
         // An error means the matrix is not numerically positive definite (faer's only failure once the
         // workspace exists): the caller raises the damping.
         let Ok(factor) = factored else {
-            return Ok(false);
+            return false;
         };
         let factor: LltRef<'_, usize, f64> = factor;
         for (s, g) in self.step.iter_mut().zip(&self.gradient) {
@@ -415,7 +419,7 @@ impl<const D: usize> LinearSystem<D> {
         }
         let rhs = MatMut::from_column_major_slice_mut(&mut self.step, n, 1);
         factor.solve_in_place_with_conj(Conj::No, rhs, self.par, MemStack::new(&mut self.mem));
-        Ok(self.step.iter().all(|v| v.is_finite()))
+        self.step.iter().all(|v| v.is_finite())
     }
 
     /// Decrease of the quadratic model for the last step: `-g^T d - d^T H d / 2 = d^T (damping d - g) / 2`.

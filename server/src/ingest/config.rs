@@ -6,6 +6,7 @@ use af_common::link::{ZenohConfig, ZenohMode};
 use af_common::protocol::Limits;
 use serde::{Deserialize, Serialize};
 
+use crate::api::ApiConfig;
 use crate::store::StoreConfig;
 
 /// The whole server configuration file.
@@ -21,6 +22,9 @@ pub struct ServerConfig {
     /// Bounds every received message is checked against before anything is allocated for it.
     #[serde(default)]
     pub limits: Limits,
+    /// HTTP API and viewer.
+    #[serde(default)]
+    pub api: ApiConfig,
 }
 
 /// The `[ingest]` table: batching and publication rates.
@@ -82,6 +86,7 @@ impl Validate for ServerConfig {
         check(i.republish_interval_ms > 0, "ingest.republish_interval_ms", "must be positive")?;
         let l = &self.limits;
         check(l.max_message_bytes >= 1024, "limits.max_message_bytes", "must be at least 1024")?;
-        check(l.max_epochs > 0, "limits.max_epochs", "must be positive")
+        check(l.max_epochs > 0, "limits.max_epochs", "must be positive")?;
+        self.api.check()
     }
 }

@@ -1,11 +1,17 @@
 //! `af-server serve`: runs the fleet link until interrupted (SIGINT or SIGTERM).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use af_common::config::FleetConfig;
+use af_map::config::MapperConfig;
 
 use anyhow::Context;
 use clap::Args;
 
 use super::{Server, ServerConfig, stats};
+use crate::api::{self, ApiState};
+use crate::mapping::MappingOptions;
 use crate::store::Store;
 
 /// Options of `af-server serve`; each overrides the configuration file's value.
@@ -23,6 +29,23 @@ pub struct ServeArgs {
     /// Fleet name instead of the configured one.
     #[arg(long)]
     pub fleet: Option<String>,
+    /// HTTP API and viewer address instead of the configured one (`[api] listen`), e.g. 0.0.0.0:8080.
+    #[arg(long)]
+    pub api: Option<String>,
+    /// Fleet file (`fleet.toml`): its robots' ground truth for the ATE endpoints, and their start poses
+    /// when it says `known_starts = true` (instead of `[api] fleet`).
+    #[arg(long)]
+    pub fleet_file: Option<PathBuf>,
+    /// Place-recognition vocabulary.
+    #[arg(long, default_value = "configs/vocab/orb.afv")]
+    pub vocab: PathBuf,
+    /// Mapping configuration (default: configs/mapping.toml when present, else the built-in defaults,
+    /// which are the same).
+    #[arg(long)]
+    pub mapping: Option<PathBuf>,
+    /// Run only the fleet link (no mapping, no corrections).
+    #[arg(long)]
+    pub no_mapping: bool,
 }
 
 impl ServeArgs {
@@ -37,6 +60,12 @@ impl ServeArgs {
         }
         if let Some(f) = &self.fleet {
             config.fleet = f.clone();
+        }
+        if let Some(a) = &self.api {
+            config.api.listen = a.clone();
+        }
+        if let Some(f) = &self.fleet_file {
+            config.api.fleet = Some(f.clone());
         }
         af_common::config::Validate::validate(&config)
             .map_err(|(key, reason)| anyhow::anyhow!("{}: {key}: {reason}", self.config.display()))?;
@@ -54,17 +83,45 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .try_init();
     let config = args.load()?;
-    let server = Server::start(&config).context("starting the server link")?;
+    let mapping = if args.no_mapping { None } else { Some(mapping_options(args, &config)?) };
+    let state = if config.api.enabled { Some(ApiState::from_config(&config)?) } else { None };
+    let server = Arc::new(Server::start(&config).context("starting the server link")?);
+    let snapshots = state.as_ref().map(ApiState::snapshots).unwrap_or_default();
+    let mapper = match mapping {
+        Some(options) => Some(
+            crate::mapping::start(server.clone(), &args.vocab, options, snapshots)
+                .context("starting the mapping")?,
+        ),
+        None => None,
+    };
+    let api = match state {
+        Some(state) => {
+            let listener = api::bind(&config.api.listen)
+                .with_context(|| format!("binding the HTTP API to {}", config.api.listen))?;
+            Some(api::spawn(listener, state.with_live(server.clone()))?)
+        }
+        None => None,
+    };
     let stored = Store::open_read_only(server.store_path())?.keyframe_count(None)?;
     // Tests and scripts wait for this line.
     println!(
-        "af-server ready: fleet {} listening on {} store {} ({stored} keyframes)",
+        "af-server ready: fleet {} listening on {} store {} ({stored} keyframes) api {} mapping {}",
         config.fleet,
         config.zenoh.listen.join(","),
-        config.store.path.display()
+        config.store.path.display(),
+        api.as_ref().map_or("off".to_string(), |a| format!("http://{}/", a.local_addr())),
+        if mapper.is_some() { "on" } else { "off" }
     );
     wait_for_signal()?;
+    // The API and the mapping hold the server; stop them first so it can shut down cleanly.
+    if let Some(a) = api {
+        a.shutdown()?;
+    }
+    if let Some(m) = mapper {
+        m.shutdown();
+    }
     let totals = server.stats();
+    let server = Arc::try_unwrap(server).map_err(|_| anyhow::anyhow!("the server is still in use at shutdown"))?;
     server.shutdown()?;
     let robots: std::collections::BTreeSet<String> = totals.records().into_iter().map(|r| r.robot).collect();
     for robot in robots {
@@ -81,6 +138,29 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The mapping's configuration, and the known starts of the fleet file (if it declares them).
+fn mapping_options(args: &ServeArgs, config: &ServerConfig) -> anyhow::Result<MappingOptions> {
+    let default = Path::new("configs/mapping.toml");
+    let mapper = match &args.mapping {
+        Some(p) => MapperConfig::load(p).with_context(|| format!("loading {}", p.display()))?,
+        None if default.is_file() => MapperConfig::load(default).with_context(|| format!("loading {}", default.display()))?,
+        None => MapperConfig::default(),
+    };
+    let mut options = MappingOptions { config: mapper, ..MappingOptions::default() };
+    if let Some(path) = &config.api.fleet {
+        let file = if path.is_dir() { path.join(af_common::dataset::FLEET_FILE) } else { path.clone() };
+        let fleet: FleetConfig = af_common::config::load(&file)?;
+        if fleet.known_starts {
+            for r in &fleet.robots {
+                if let Some(start) = &r.start {
+                    options.known_starts.insert(r.id.clone(), start.to_isometry());
+                }
+            }
+        }
+    }
+    Ok(options)
 }
 
 fn wait_for_signal() -> anyhow::Result<()> {

@@ -145,18 +145,19 @@ impl<'w> AudioScene<'w> {
     }
 }
 
-/// Rounds full-scale samples to 16-bit PCM; returns the samples (interleaved) and how many clipped.
-pub fn to_pcm16(channels: &[Vec<f64>]) -> (Vec<i16>, usize) {
+/// Interleaves full-scale channels as f32 for the dataset writer, clipping to [-1, 1]; returns the samples and
+/// how many clipped (a scenario whose sounds clip should be quieter: clipping corrupts the phase SSL uses).
+pub fn interleave_full_scale(channels: &[Vec<f64>]) -> (Vec<f32>, usize) {
     let n = channels.first().map_or(0, |c| c.len());
     let mut out = Vec::with_capacity(n * channels.len());
     let mut clipped = 0;
     for i in 0..n {
         for c in channels {
-            let v = (c[i] * 32767.0).round();
-            if !(-32768.0..=32767.0).contains(&v) {
+            let v = c[i];
+            if v.abs() > 1.0 {
                 clipped += 1;
             }
-            out.push(v.clamp(-32768.0, 32767.0) as i16);
+            out.push(v.clamp(-1.0, 1.0) as f32);
         }
     }
     (out, clipped)

@@ -410,7 +410,7 @@ fn synth_phrase(out: &mut [f64], fs: f64, t0: f64, len: f64, f0_base: f64, r: &m
     let mut fric_lp = 0.0;
     let mut jitter = 0.0;
     let mut k_syl = 0;
-    for i in start..end {
+    for (i, out_i) in out.iter_mut().enumerate().take(end).skip(start) {
         let t = (i - start) as f64 / fs;
         while k_syl + 1 < syl.len() && t >= syl[k_syl + 1].0 {
             k_syl += 1;
@@ -458,7 +458,7 @@ fn synth_phrase(out: &mut [f64], fs: f64, t0: f64, len: f64, f0_base: f64, r: &m
         let hp = w - fric_lp;
         fric_lp = 0.7 * fric_lp + 0.3 * w;
         let fric_env = if fricative && u < onset { (u / 0.05).min((onset - u) / 0.05).clamp(0.0, 1.0) } else { 0.0 };
-        out[i] += 8.0 * x + 0.25 * hp * fric_env * amp;
+        *out_i += 8.0 * x + 0.25 * hp * fric_env * amp;
     }
 }
 

@@ -1,0 +1,211 @@
+//! `af-agent run`: the live agent on a recorded dataset. The robot's frames are replayed in time order (in
+//! real time, or faster), tracked by the masked odometry, and its keyframes and poses go to the server over
+//! the fleet link; the peer mask comes from the server's fleet state, so peers are masked even when silent.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use af_agent::fusion::peers::PeerBox;
+use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, replay_with};
+use af_agent::fusion::hello_from_calibration;
+use af_agent::link::Link;
+use af_agent::link::stream::load_agent_config;
+use af_common::dataset::{Dataset, OpenOptions};
+use af_common::protocol::{Keyframe, KeyframeId, Pose};
+use af_common::tum;
+use af_vo::FrameResult;
+use anyhow::{Context, Result, bail};
+use nalgebra::Isometry3;
+
+#[derive(clap::Args)]
+pub struct RunArgs {
+    /// Dataset folder of this robot (the AcousticFusion layout or 7-Scenes).
+    #[arg(long)]
+    dataset: PathBuf,
+    /// Fleet link configuration.
+    #[arg(long, default_value = "configs/agent.toml")]
+    config: PathBuf,
+    /// Robot id (default: the calibration's robot id).
+    #[arg(long)]
+    robot: Option<String>,
+    /// Fleet name (overrides the configuration).
+    #[arg(long)]
+    fleet: Option<String>,
+    /// Server endpoint(s), e.g. tcp/127.0.0.1:7447 (override the configuration).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Outbox file (overrides the configuration).
+    #[arg(long)]
+    outbox: Option<PathBuf>,
+    /// Obstacle mask: none, ssl, peers, ssl+peers (peers from the server's fleet state), oracle.
+    #[arg(long, default_value = "ssl+peers")]
+    mask: MaskMode,
+    /// Replay speed: 1 is real time, 2 twice as fast, 0 as fast as the odometry runs.
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Odometry configuration (default configs/vo.toml when present, else the built-in values).
+    #[arg(long)]
+    vo_config: Option<PathBuf>,
+    /// SSL constants (default configs/ssl.toml when present, else the reference values).
+    #[arg(long)]
+    ssl_config: Option<PathBuf>,
+    /// Write T_odom_cam of every frame here (TUM).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Seconds to wait at the end for the server to acknowledge every keyframe; the command fails if it
+    /// does not.
+    #[arg(long, default_value_t = 60.0)]
+    drain_timeout: f64,
+}
+
+/// The link side of the replay: pacing, poses and keyframes out, peers in.
+struct LiveHooks<'a> {
+    link: &'a Link,
+    robot: String,
+    speed: f64,
+    start: Option<(Instant, f64)>,
+    /// Frame counter within the current epoch, for the pose stream.
+    frame_in_epoch: (u32, u64),
+    keyframes: u64,
+    last_progress: Instant,
+}
+
+impl ReplayHooks for LiveHooks<'_> {
+    fn before_frame(&mut self, stamp: f64) -> Result<(), ReplayError> {
+        if self.speed > 0.0 {
+            let (wall0, stamp0) = *self.start.get_or_insert((Instant::now(), stamp));
+            let due = Duration::from_secs_f64(((stamp - stamp0) / self.speed).max(0.0));
+            let now = wall0.elapsed();
+            if due > now {
+                std::thread::sleep(due - now);
+            }
+        }
+        Ok(())
+    }
+
+    fn peers(&mut self, _stamp: f64, epoch: u32, t_odom_cam: &Isometry3<f64>) -> Option<(Isometry3<f64>, Vec<PeerBox>)> {
+        let correction = self.link.correction()?;
+        let t_world_odom = correction.epochs.iter().find(|e| e.epoch == epoch)?.t_world_odom;
+        let state = self.link.fleet_state()?;
+        let boxes = state
+            .robots
+            .iter()
+            .filter(|r| r.robot != self.robot)
+            .filter_map(|r| Some(PeerBox { t_world_base: r.t_world_base?, footprint: r.footprint }))
+            .collect();
+        Some((t_world_odom * t_odom_cam, boxes))
+    }
+
+    fn frame(&mut self, r: &FrameResult) -> Result<(), ReplayError> {
+        if self.frame_in_epoch.0 != r.epoch {
+            self.frame_in_epoch = (r.epoch, 0);
+        }
+        let frame = self.frame_in_epoch.1;
+        self.frame_in_epoch.1 += 1;
+        if r.state.is_tracked() {
+            self.link
+                .send_pose(r.epoch, frame, &Pose { stamp: r.stamp, t_odom_cam: r.t_odom_cam })
+                .map_err(|e| ReplayError::Hook(format!("fleet link: {e}")))?;
+        }
+        if self.last_progress.elapsed() >= Duration::from_secs(5) {
+            self.last_progress = Instant::now();
+            let s = self.link.status();
+            eprintln!(
+                "af-agent run: {}: frame {} t={:.1} s, {} keyframes, {} acknowledged, {} pending, link {}",
+                self.robot,
+                r.index,
+                r.stamp,
+                self.keyframes,
+                s.acknowledged,
+                s.pending.keyframes,
+                if s.connected { "up" } else { "down" }
+            );
+        }
+        Ok(())
+    }
+
+    fn keyframe(&mut self, id: KeyframeId, keyframe: &Keyframe) -> Result<(), ReplayError> {
+        self.keyframes += 1;
+        self.link.send_keyframe(id.epoch, id.seq, keyframe).map_err(|e| ReplayError::Hook(format!("fleet link: {e}")))
+    }
+}
+
+fn load_vo(path: Option<&Path>) -> Result<VoConfig> {
+    match path {
+        Some(p) => Ok(VoConfig::load(p)?),
+        None if Path::new("configs/vo.toml").exists() => Ok(VoConfig::load(Path::new("configs/vo.toml"))?),
+        None => Ok(VoConfig::default()),
+    }
+}
+
+fn load_ssl(path: Option<&Path>) -> Result<af_ssl::SslConfig> {
+    match path {
+        Some(p) => Ok(af_ssl::SslConfig::load(p)?),
+        None if Path::new("configs/ssl.toml").exists() => Ok(af_ssl::SslConfig::load(Path::new("configs/ssl.toml"))?),
+        None => Ok(af_ssl::SslConfig::default()),
+    }
+}
+
+pub fn run(args: &RunArgs) -> Result<()> {
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .try_init();
+    if !(args.speed.is_finite() && args.speed >= 0.0) {
+        bail!("--speed must be a non-negative number (0: as fast as possible)");
+    }
+    let dataset = Dataset::open_with(&args.dataset, &OpenOptions::default())
+        .with_context(|| format!("opening {}", args.dataset.display()))?;
+    let cal = dataset.calibration().clone();
+    let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
+    let config = load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &args.connect, args.outbox.as_deref())?;
+    let opts = ReplayOptions {
+        mode: args.mask,
+        config: load_vo(args.vo_config.as_deref())?,
+        ssl: load_ssl(args.ssl_config.as_deref())?,
+        frames: None,
+        live_peers: true,
+    };
+    let link = Link::start(config, hello_from_calibration(&cal, "dataset replay")).context("starting the fleet link")?;
+    if let Some(last) = link.last_keyframe_id() {
+        bail!(
+            "the outbox already holds keyframes of this robot (up to epoch {} seq {}): a dataset replay numbers its \
+             keyframes from the start, so give it a fresh outbox (--outbox) or delete the old one",
+            last.epoch,
+            last.seq
+        );
+    }
+    eprintln!("af-agent run: {robot}: replaying {} frames of {} (mask {}, speed {})", dataset.len(), args.dataset.display(), args.mask, args.speed);
+    let mut hooks = LiveHooks {
+        link: &link,
+        robot: robot.clone(),
+        speed: args.speed,
+        start: None,
+        frame_in_epoch: (0, 0),
+        keyframes: 0,
+        last_progress: Instant::now(),
+    };
+    let result = replay_with(&args.dataset, &opts, &mut hooks);
+    let keyframes = hooks.keyframes;
+    let r = match result {
+        Ok(r) => r,
+        Err(e) => {
+            link.close();
+            return Err(e).with_context(|| format!("replaying {}", args.dataset.display()));
+        }
+    };
+    if let Some(path) = &args.out {
+        tum::write_tum(path, &r.trajectory).with_context(|| format!("writing {}", path.display()))?;
+    }
+    let drained = link.wait_drained(Duration::from_secs_f64(args.drain_timeout.max(0.0)));
+    let s = link.status();
+    link.close();
+    println!("{} robot={robot} sent_keyframes={keyframes} acknowledged={} pending={}", r.summary(), s.acknowledged, s.pending.keyframes);
+    if !drained {
+        bail!("{} keyframes still unacknowledged after {} s", s.pending.keyframes, args.drain_timeout);
+    }
+    Ok(())
+}
