@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod graph_cli;
 mod report_cmd;
+mod map_bench_cmd;
 mod map_cli;
 mod vocab_cli;
 
@@ -33,6 +34,8 @@ enum Command {
     Map(map_cli::MapArgs),
     /// Run the server until interrupted: fleet link (ingest, store), mapping, HTTP API and viewer.
     Serve(af_server::ingest::serve::ServeArgs),
+    /// Mapping speed at fleet scale on a synthetic fleet (loop query, verification, incremental optimisation).
+    MapBench(map_bench_cmd::MapBenchArgs),
     /// Wait for a running server's map to settle and print its fleet and ATE tables.
     Report(report_cmd::ReportArgs),
 }
@@ -45,6 +48,7 @@ fn main() -> ExitCode {
         Command::Map(args) => map_cli::run(&args),
         Command::Serve(args) => af_server::ingest::serve::run(&args),
         Command::Report(args) => report_cmd::run(&args),
+        Command::MapBench(args) => map_bench_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

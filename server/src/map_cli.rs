@@ -9,11 +9,13 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use af_common::config::FleetConfig;
+use af_common::metrics::Alignment;
 use af_common::ply::{PlyFormat, PlyScalar, PointCloud, save_ply};
 use af_common::protocol::Limits;
 use af_common::protocol::log::{KeyframeLog, read_log};
 use af_common::tum::{Trajectory, write_tum_to};
 use af_map::snapshot::{LoopStatus, Snapshot};
+use af_server::eval::{self, GroundTruth};
 use af_map::{Mapper, MapperConfig, Vocabulary};
 use anyhow::{Context, bail};
 use clap::Args;
@@ -30,7 +32,8 @@ pub struct MapArgs {
     /// Mapping configuration (configs/mapping.toml); defaults without it.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Fleet file: with `known_starts = true`, its robots' start poses place them in the fleet's world.
+    /// Fleet file: its robots' ground truth scores the result (loop precision, ATE per robot and joint), and
+    /// with `known_starts = true` their start poses place them in the fleet's world.
     #[arg(long)]
     fleet: Option<PathBuf>,
     /// Output folder: <robot>.txt (TUM, merged world), loops.csv, map.ply, snapshot.json.
@@ -156,7 +159,53 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         count(LoopStatus::RejectedGraph)
     )
     .context("cannot write to stdout")?;
+    if let Some(fleet) = &args.fleet {
+        let truth = GroundTruth::from_fleet(fleet).with_context(|| format!("ground truth of {}", fleet.display()))?;
+        let (checked, wrong) = loop_precision(&snapshot, &truth, &mut out)?;
+        writeln!(
+            out,
+            "loops_checked={checked} false_accepted={wrong} precision={:.4}",
+            if checked > 0 { (checked - wrong) as f64 / checked as f64 } else { 1.0 }
+        )?;
+        let robots: Vec<String> = snapshot.robots.iter().map(|r| r.robot.clone()).collect();
+        let trajectories: Vec<_> = robots
+            .iter()
+            .map(|r| eval::robot_trajectory(r, &[], &snapshot, eval::Frame::World, eval::PoseSource::Optimised))
+            .collect();
+        let table = eval::ate_table(&trajectories, &truth, &eval::eval_options(Alignment::Se3));
+        write!(out, "{table}")?;
+        let per: Vec<f64> = table.rows.iter().filter_map(|r| r.stats.as_ref().map(|s| s.rmse)).collect();
+        if let (Some(j), false) = (table.fleet.as_ref().and_then(|f| f.stats.as_ref()), per.is_empty()) {
+            let mean = per.iter().sum::<f64>() / per.len() as f64;
+            writeln!(out, "joint_ate={:.4} mean_robot_ate={mean:.4} ratio={:.3}", j.rmse, j.rmse / mean)?;
+        }
+    }
     Ok(())
+}
+
+/// Accepted loops checked against the ground truth: a loop is false when its measured `T_from_to` is
+/// more than 0.3 m or 5 degrees from the true relative pose of the two keyframes. Returns (checked,
+/// false) and lists the false ones.
+fn loop_precision(s: &Snapshot, truth: &GroundTruth, out: &mut impl Write) -> anyhow::Result<(usize, usize)> {
+    let stamp: BTreeMap<_, f64> = s.keyframes.iter().map(|k| (&k.key, k.stamp)).collect();
+    let true_pose = |key: &af_map::snapshot::KeyframeKey| -> Option<Isometry3<f64>> {
+        let t = truth.trajectories.get(&key.robot)?;
+        let at = *stamp.get(key)?;
+        let i = t.stamps().iter().position(|&x| (x - at).abs() <= af_common::tum::DEFAULT_MAX_DIFF)?;
+        Some(t.poses()[i])
+    };
+    let (mut checked, mut wrong) = (0, 0);
+    for l in s.loops.iter().filter(|l| l.status == LoopStatus::Accepted) {
+        let (Some(a), Some(b)) = (true_pose(&l.from), true_pose(&l.to)) else { continue };
+        let e = (a.inverse() * b).inverse() * l.t_from_to;
+        checked += 1;
+        let (dt, dr) = (e.translation.vector.norm(), e.rotation.angle().to_degrees());
+        if dt > 0.3 || dr > 5.0 {
+            wrong += 1;
+            writeln!(out, "false loop {}/{}/{} -> {}/{}/{}: {dt:.2} m {dr:.1} deg off, {} inliers", l.from.robot, l.from.epoch, l.from.seq, l.to.robot, l.to.epoch, l.to.seq, l.inliers)?;
+        }
+    }
+    Ok((checked, wrong))
 }
 
 fn status_name(s: LoopStatus) -> &'static str {

@@ -179,6 +179,13 @@ pub fn start_server(exe: &Path, fleet: &str, port: u16, store: &Path) -> Proc {
         endpoint(port),
         "--store".into(),
         store.display().to_string(),
+        // The whole server runs, mapping included; the API on any free port so servers never collide.
+        "--vocab".into(),
+        repo_root().join("configs/vocab/orb.afv").display().to_string(),
+        "--mapping".into(),
+        repo_root().join("configs/mapping.toml").display().to_string(),
+        "--api".into(),
+        "127.0.0.1:0".into(),
     ];
     let mut p = Proc::spawn("server", exe, &args);
     p.wait_line("af-server ready", Duration::from_secs(30));

@@ -2,3 +2,4 @@
 
 pub mod bins;
 pub mod fleet_link;
+pub mod scenarios;

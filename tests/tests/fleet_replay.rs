@@ -11,6 +11,7 @@ use std::time::Duration;
 use af_server::api::client::get;
 use af_tests::bins::bin;
 use af_tests::fleet_link::{Proc, TempDir, endpoint, free_port, repo_root};
+use af_tests::scenarios::generated;
 use serde_json::Value;
 
 fn s(p: &Path) -> String {
@@ -28,13 +29,7 @@ fn chromium() -> Option<PathBuf> {
 #[test]
 fn default_scenario_replays_through_separate_processes() {
     let dir = TempDir::new("fleet-replay");
-    let data = dir.join("demo");
-    let generated = Command::new(bin("af-sim"))
-        .args(["generate", "--scenario", "configs/scenarios/demo.toml", "--out", &s(&data)])
-        .current_dir(repo_root())
-        .status()
-        .expect("run af-sim");
-    assert!(generated.success(), "af-sim generate failed");
+    let data = generated("demo");
 
     let (zport, aport) = (free_port(), free_port());
     let api = format!("127.0.0.1:{aport}");
@@ -122,5 +117,6 @@ fn default_scenario_replays_through_separate_processes() {
             println!("viewer screenshot: {}", shot.display());
         }
     }
-    drop(server.terminate(Duration::from_secs(30)));
+    let status = server.terminate(Duration::from_secs(30));
+    assert!(status.success(), "af-server did not shut down cleanly: {status}");
 }

@@ -1,8 +1,7 @@
 //! Speed of the mapping stages on the synthetic fleet of the tests (light: a few seconds in all).
 //! `cargo bench -p af-map --bench mapping`
 
-#[path = "../tests/common/mod.rs"]
-mod common;
+use af_map::synthetic as common;
 
 use std::hint::black_box;
 use std::sync::Arc;

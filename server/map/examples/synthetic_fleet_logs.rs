@@ -10,8 +10,7 @@
 //! Also writes each robot's ground truth (`<robot>_gt.txt`, TUM, world frame) and a `fleet.toml` holding
 //! their start poses with `known_starts = true` (pass it with `--fleet` to place the robots in the world).
 
-#[path = "../tests/common/mod.rs"]
-mod common;
+use af_map::synthetic as common;
 
 use std::path::PathBuf;
 

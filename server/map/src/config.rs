@@ -69,6 +69,12 @@ pub struct GraphConfig {
     pub gnc_threshold: f64,
     /// Linearisations per optimisation at most.
     pub max_iterations: usize,
+    /// Loop edges added since the last full GNC (every loop re-judged) after which the next optimisation
+    /// runs the full GNC again; in between only new loops are judged (see [`crate::mapper`], "Incremental
+    /// optimisation"). 1 re-judges everything whenever loops were added.
+    pub full_gnc_every: usize,
+    /// Linearisations of the incremental solve at most (the graph keeps converging over later calls).
+    pub incremental_iterations: usize,
     /// Odometry standard deviations assumed for a keyframe sent without an odometry edge in an epoch that
     /// already has keyframes (it is then linked to the epoch's latest keyframe through the odom poses).
     pub fallback_odometry_translation: f64,
@@ -80,6 +86,8 @@ impl Default for GraphConfig {
         Self {
             gnc_threshold: 16.81,
             max_iterations: 50,
+            full_gnc_every: 50,
+            incremental_iterations: 1,
             fallback_odometry_translation: 0.05,
             fallback_odometry_rotation_deg: 2.0,
         }
@@ -211,6 +219,16 @@ impl Validate for MapperConfig {
             check(x.is_finite() && x >= 0.0, key, "must be finite and >= 0")?;
         }
         check(m.max_pending > 0, "merge.max_pending", "must be positive")?;
+        check(
+            self.graph.incremental_iterations > 0,
+            "graph.incremental_iterations",
+            "must be positive",
+        )?;
+        check(
+            self.graph.full_gnc_every > 0,
+            "graph.full_gnc_every",
+            "must be positive",
+        )?;
         check(
             self.graph.max_iterations > 0,
             "graph.max_iterations",

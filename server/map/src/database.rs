@@ -143,7 +143,11 @@ impl Database {
         prev: Option<&BowVector>,
     ) -> Vec<Candidate> {
         let c = &self.config;
-        let mut scores: HashMap<u32, f32> = HashMap::new();
+        // Dense scores by entry (a hash map per query costs more than the scoring itself at thousands of
+        // keyframes); `UNSCORED` marks entries sharing no word, or below the floor.
+        const UNSCORED: f32 = f32::NEG_INFINITY;
+        let mut scores = vec![UNSCORED; self.entries.len()];
+        let mut touched: Vec<u32> = Vec::new();
         for &(w, x) in &bow.0 {
             let Some(list) = self.inverted.get(w as usize) else {
                 continue;
@@ -153,19 +157,31 @@ impl Database {
                 if entry.map == map && entry.position + c.recent_window >= position {
                     continue;
                 }
-                *scores.entry(e).or_insert(0.0) += x.min(y);
+                let s = &mut scores[e as usize];
+                if *s == UNSCORED {
+                    *s = 0.0;
+                    touched.push(e);
+                }
+                *s += x.min(y);
             }
         }
         let floor = prev
             .map_or(0.0, |p| c.min_score_ratio * bow.score(p))
             .max(c.min_score);
-        scores.retain(|_, s| *s >= floor);
+        let mut survivors: Vec<(u32, f32)> = Vec::new();
+        for &e in &touched {
+            let s = scores[e as usize];
+            if s >= floor {
+                survivors.push((e, s));
+            } else {
+                scores[e as usize] = UNSCORED;
+            }
+        }
         // Temporal groups around every survivor; one group per best keyframe.
         let mut groups: Vec<(u32, f32, f32, u32, u32)> = Vec::new(); // (best entry, best score, sum, lo, hi)
         let mut seen_best = std::collections::HashSet::new();
-        let mut survivors: Vec<(&u32, &f32)> = scores.iter().collect();
-        survivors.sort_by(|a, b| b.1.total_cmp(a.1).then(a.0.cmp(b.0)));
-        for (&e, &s) in survivors {
+        survivors.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(&b.0)));
+        for (e, s) in survivors {
             let entry = &self.entries[e as usize];
             let positions = &self.by_map[&entry.map];
             let (mut best, mut best_s, mut sum) = (e, s, 0.0f32);
@@ -173,8 +189,9 @@ impl Database {
             let hi = entry.position + c.group_radius;
             for p in lo..=hi {
                 if let Some(&n) = positions.get(&p)
-                    && let Some(&ns) = scores.get(&n)
+                    && scores[n as usize] != UNSCORED
                 {
+                    let ns = scores[n as usize];
                     sum += ns;
                     if ns > best_s || (ns == best_s && n < best) {
                         best = n;

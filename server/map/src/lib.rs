@@ -5,12 +5,16 @@
 //! - [`verify`]: geometric verification of candidates (matching, RANSAC on 3D-3D matches);
 //! - [`mapper`]: keyframe store, loop acceptance, map merging and the shared pose graph;
 //! - [`config`]: the mapping configuration (`configs/mapping.toml`);
-//! - [`snapshot`]: what the rest of the server reads.
+//! - [`snapshot`]: what the rest of the server reads;
+//! - [`synthetic`]: the synthetic fleet (world, robots, keyframes) of the tests and benches;
+//! - [`bench`]: mapping speed at fleet scale (`af-server map-bench`).
 
+pub mod bench;
 pub mod config;
 pub mod database;
 pub mod mapper;
 pub mod snapshot;
+pub mod synthetic;
 pub mod verify;
 pub mod vocab;
 

@@ -30,6 +30,22 @@
 //!   poses with the same tolerances: consistent ones go into the graph as `Accepted`, the others become
 //!   [`LoopStatus::RejectedConsistency`]. Later loops then refine the relative placement in the graph.
 //!
+//! # Incremental optimisation
+//! Re-judging every loop with GNC on every [`Mapper::optimise`] costs a full graduated schedule over the
+//! whole graph (tens of linearisations); at thousands of keyframes that dominates. So the robust solve is
+//! incremental: loops judged by an earlier solve keep their decision (inliers are held as known inliers,
+//! rejected loops are switched off by a negligible kernel) and only the loop edges added since the last
+//! solve are judged: a warm-started solve of at most `graph.incremental_iterations` linearisations (the
+//! graph converges over successive calls), after which the new edges are inliers when each one's squared
+//! error is within `graph.gnc_threshold` (GNC's own early exit), and GNC judges them (only them)
+//! otherwise. The full GNC, re-judging every
+//! loop from scratch, still runs
+//! - when `graph.full_gnc_every` loop edges were added since the last full GNC;
+//! - when a held decision disagrees with the incremental solution (a held inlier's squared error above
+//!   `graph.gnc_threshold`, or a rejected loop's within it): new evidence contradicts an old decision;
+//! - when a merged map would be held together only by rejected loops (the full GNC then fixes a gauge
+//!   per part; the negligible kernel would leave the part nearly free).
+//!
 //! # Corrections
 //! `T_world_odom` of a map is taken at its latest keyframe, `T_world_cam * T_odom_cam^-1`: after an
 //! optimisation the odom frame is no longer rigidly placed, and the latest keyframe is where the robot is.
@@ -41,7 +57,9 @@ use std::time::Instant;
 use af_common::config::CameraIntrinsics;
 use af_common::protocol::{Hello, Keyframe, KeyframeId};
 use af_common::se3;
-use af_graph::{Edge, GncOptions, GraphError, NodeKey, Optimizer, OptimizerOptions, PoseGraph3};
+use af_graph::{
+    Edge, GncOptions, GraphError, Kernel, NodeKey, Optimizer, OptimizerOptions, PoseGraph3,
+};
 use nalgebra::{Isometry3, Matrix6, Point3, Vector3};
 use serde::Serialize;
 
@@ -103,6 +121,8 @@ pub struct OptimiseReport {
     /// Loops newly rejected and newly re-admitted by the robust solve.
     pub rejected: Vec<usize>,
     pub readmitted: Vec<usize>,
+    /// Whether every loop was re-judged (the full GNC, see the module docs) rather than only the new ones.
+    pub full_gnc: bool,
     pub time_ms: f64,
 }
 
@@ -161,6 +181,8 @@ struct Loop {
     view_consistency: f64,
     status: LoopStatus,
     edge: Option<usize>,
+    /// Its edge's inlier decision was made by a graph solve (see "Incremental optimisation").
+    judged: bool,
 }
 
 /// The mapping state (see the module docs).
@@ -181,6 +203,8 @@ pub struct Mapper {
     stats: GraphStats,
     graph_version: u64,
     loop_edges: usize,
+    /// Loop edges added since the last full GNC.
+    since_full_gnc: usize,
 }
 
 impl Mapper {
@@ -214,6 +238,7 @@ impl Mapper {
             stats: GraphStats::default(),
             graph_version: 0,
             loop_edges: 0,
+            since_full_gnc: 0,
         })
     }
 
@@ -520,6 +545,7 @@ impl Mapper {
                         view_consistency: view,
                         status: LoopStatus::Pending,
                         edge: None,
+                        judged: false,
                     });
                     report.loops.push(l);
                     self.accept(l, &mut report)?;
@@ -615,6 +641,7 @@ impl Mapper {
         self.loops[l].edge = Some(e);
         self.loops[l].status = LoopStatus::Accepted;
         self.loop_edges += 1;
+        self.since_full_gnc += 1;
         Ok(())
     }
 
@@ -785,9 +812,18 @@ impl Mapper {
     }
 
     /// Optimises the pose graph from the current poses (warm start). With loop edges the solve is
-    /// GNC-TLS with the odometry as known inliers; loops it rejects become `RejectedGraph`, loops it
-    /// takes back become `Accepted` again.
+    /// GNC-TLS with the odometry as known inliers, incremental as the module docs describe; loops it
+    /// rejects become `RejectedGraph`, loops it takes back become `Accepted` again.
     pub fn optimise(&mut self) -> Result<OptimiseReport, MapError> {
+        self.optimise_with(false)
+    }
+
+    /// [`Mapper::optimise`] re-judging every loop (the full GNC), whatever the incremental scheme would do.
+    pub fn optimise_full(&mut self) -> Result<OptimiseReport, MapError> {
+        self.optimise_with(true)
+    }
+
+    fn optimise_with(&mut self, force_full: bool) -> Result<OptimiseReport, MapError> {
         let start = Instant::now();
         let mut report = OptimiseReport {
             graph_version: 0,
@@ -795,20 +831,41 @@ impl Mapper {
             chi2: 0.0,
             rejected: Vec::new(),
             readmitted: Vec::new(),
+            full_gnc: false,
             time_ms: 0.0,
         };
         if self.loop_edges > 0 {
-            let gnc = GncOptions {
-                threshold: Some(self.config.graph.gnc_threshold),
-                ..Default::default()
-            };
-            let r = self.optimizer.optimize_gnc(&mut self.graph, &gnc)?;
-            report.iterations = r.iterations;
+            let mut full = force_full
+                || self.since_full_gnc >= self.config.graph.full_gnc_every
+                || !self.held_connected();
+            let mut weights = None;
+            if !full {
+                let (w, iterations, consistent) = self.optimise_incremental()?;
+                report.iterations += iterations;
+                if consistent {
+                    weights = Some(w);
+                } else {
+                    full = true;
+                }
+            }
+            if full {
+                let gnc = GncOptions {
+                    threshold: Some(self.config.graph.gnc_threshold),
+                    ..Default::default()
+                };
+                let r = self.optimizer.optimize_gnc(&mut self.graph, &gnc)?;
+                report.iterations += r.iterations;
+                weights = Some(r.weights);
+                self.since_full_gnc = 0;
+            }
+            report.full_gnc = full;
+            let weights = weights.unwrap_or_default();
             for l in 0..self.loops.len() {
                 let Some(e) = self.loops[l].edge else {
                     continue;
                 };
-                let inlier = r.weights[e] > 0.0;
+                self.loops[l].judged = true;
+                let inlier = weights.get(e).is_some_and(|&w| w > 0.0);
                 match (self.loops[l].status, inlier) {
                     (LoopStatus::Accepted, false) => {
                         self.loops[l].status = LoopStatus::RejectedGraph;
@@ -846,8 +903,104 @@ impl Mapper {
         Ok(report)
     }
 
+    /// The incremental robust solve: judged loops keep their decision, GNC judges the new loop edges.
+    /// Returns per-edge weights (1 inlier, 0 rejected), linearisations, and whether the solution agrees
+    /// with every held decision.
+    fn optimise_incremental(&mut self) -> Result<(Vec<f64>, usize, bool), MapError> {
+        // A kernel this narrow gives a rejected loop (squared error >= the threshold) a weight below
+        // 1e-12 / threshold: switched off, while the sparsity pattern (and its factorisation) is kept.
+        const OFF: Kernel = Kernel::Cauchy { c2: 1e-12 };
+        let held: Vec<(usize, bool)> = self
+            .loops
+            .iter()
+            .filter(|l| l.judged)
+            .filter_map(|l| l.edge.map(|e| (e, l.status == LoopStatus::Accepted)))
+            .collect();
+        let new: Vec<usize> = self
+            .loops
+            .iter()
+            .filter(|l| !l.judged)
+            .filter_map(|l| l.edge)
+            .collect();
+        for &(e, inlier) in &held {
+            self.graph.set_edge_known_inlier(e, true);
+            if !inlier {
+                self.graph.set_edge_kernel(e, OFF);
+            }
+        }
+        let solved = solve_incremental(
+            &mut self.optimizer,
+            &mut self.graph,
+            &new,
+            self.config.graph.gnc_threshold,
+            self.config.graph.incremental_iterations,
+        );
+        for &(e, _) in &held {
+            self.graph.set_edge_known_inlier(e, false);
+            self.graph.set_edge_kernel(e, Kernel::None);
+        }
+        let (mut weights, iterations) = solved?;
+        let model = self.optimizer.options.error_model;
+        let c2 = self.config.graph.gnc_threshold;
+        let mut consistent = true;
+        for &(e, inlier) in &held {
+            let s = self.graph.edge_chi2(e, model);
+            consistent &= if inlier { s <= c2 } else { s > c2 };
+            weights[e] = if inlier { 1.0 } else { 0.0 };
+        }
+        Ok((weights, iterations, consistent))
+    }
+
+    /// Whether every merged map is connected by odometry and the loops held as inliers (rejected loops
+    /// do not hold a part in place in the incremental solve).
+    fn held_connected(&self) -> bool {
+        let mut parent: Vec<usize> = (0..self.maps.len()).collect();
+        fn find(p: &mut [usize], mut x: usize) -> usize {
+            while p[x] != x {
+                p[x] = p[p[x]];
+                x = p[x];
+            }
+            x
+        }
+        for l in &self.loops {
+            if l.edge.is_some() && (l.status == LoopStatus::Accepted || !l.judged) {
+                let (a, b) = (self.keyframes[l.from].map, self.keyframes[l.to].map);
+                let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                parent[ra] = rb;
+            }
+        }
+        // Maps of known starts are held by their fixed first keyframes: a part holding one is placed.
+        let mut placed = vec![false; self.maps.len()];
+        for m in 0..self.maps.len() {
+            if self.maps[m].known.is_some() {
+                let part = find(&mut parent, m);
+                placed[part] = true;
+            }
+        }
+        let mut part_of_set: HashMap<usize, usize> = HashMap::new();
+        for m in 0..self.maps.len() {
+            if self.maps[m].keyframes.is_empty() || self.maps[m].known.is_some() {
+                continue;
+            }
+            let part = find(&mut parent, m);
+            if self.set_known(self.root(m)) {
+                if !placed[part] {
+                    return false;
+                }
+            } else if *part_of_set.entry(self.root(m)).or_insert(part) != part {
+                return false;
+            }
+        }
+        true
+    }
+
     pub fn graph_version(&self) -> u64 {
         self.graph_version
+    }
+
+    /// The place-recognition database (every stored keyframe, by its index in arrival order).
+    pub fn database(&self) -> &Database {
+        &self.db
     }
 
     pub fn graph(&self) -> &PoseGraph3 {
@@ -1009,4 +1162,33 @@ impl Mapper {
             points,
         }
     }
+}
+
+/// The solve of [`Mapper::optimise`]'s incremental path, decided loops already held: a warm-started
+/// solve of at most `iterations` linearisations, after which the new loop edges are accepted when every
+/// one's squared error is within `c2` (GNC's own early exit after its least-squares start, reached here
+/// with fewer iterations, so an outlier has less chance to bend the graph towards it); otherwise GNC
+/// judges the new edges. Returns per-edge weights and linearisations.
+fn solve_incremental(
+    optimizer: &mut Optimizer<6>,
+    graph: &mut PoseGraph3,
+    new: &[usize],
+    c2: f64,
+    iterations: usize,
+) -> Result<(Vec<f64>, usize), GraphError> {
+    let saved = optimizer.options.max_iterations;
+    optimizer.options.max_iterations = iterations;
+    let quick = optimizer.optimize(graph);
+    optimizer.options.max_iterations = saved;
+    let done = quick?.iterations;
+    let model = optimizer.options.error_model;
+    if new.iter().all(|&e| graph.edge_chi2(e, model) <= c2) {
+        return Ok((vec![1.0; graph.num_edges()], done));
+    }
+    let gnc = GncOptions {
+        threshold: Some(c2),
+        ..Default::default()
+    };
+    let r = optimizer.optimize_gnc(graph, &gnc)?;
+    Ok((r.weights, done + r.iterations))
 }

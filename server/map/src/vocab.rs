@@ -68,7 +68,6 @@ pub enum VocabError {
     TooFewDocuments(usize),
 }
 
-
 /// A sparse bag-of-words vector: `(word, weight)` sorted by word, weights summing to 1 (or empty).
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct BowVector(pub Vec<(u32, f32)>);
@@ -653,7 +652,6 @@ fn k_majority(
 #[cfg(test)]
 mod tests {
     use super::*;
-
 
     #[test]
     fn l1_score_is_one_for_equal_and_zero_for_disjoint() {
