@@ -12,7 +12,8 @@ ctx=$PWD/target/docker-context
 rm -rf "$ctx" && mkdir -p "$ctx/bin"
 cp docker/Dockerfile "$ctx/"
 cp -r configs "$ctx/"
-for b in af-server af-agent af-sim af-eval; do cp "$target/release/$b" "$ctx/bin/"; done
+# Debug line tables stay out of the image (they triple its size).
+for b in af-server af-agent af-sim af-eval; do strip --strip-debug -o "$ctx/bin/$b" "$target/release/$b"; done
 if [ ! -f "$OUT/demo/fleet.toml" ]; then
   "$target/release/af-sim" generate --scenario configs/scenarios/demo.toml --out "$OUT/demo"
 fi

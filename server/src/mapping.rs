@@ -57,6 +57,8 @@ pub enum MappingError {
     Map(#[from] af_map::mapper::MapError),
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
+    #[error("cannot start the mapping thread: {0}")]
+    Thread(std::io::Error),
 }
 
 /// The running mapping thread.
@@ -85,31 +87,41 @@ impl Drop for MappingHandle {
     }
 }
 
-/// Loads the vocabulary and starts the mapping thread on `server`'s store.
-pub fn start(
-    server: Arc<Server>,
-    vocab_path: &std::path::Path,
+/// A mapper ready to run: the vocabulary is loaded (the slow part), so that starting it once the link is
+/// up costs nothing.
+pub struct PreparedMapping {
+    mapper: Mapper,
     options: MappingOptions,
-    snapshots: SnapshotCell,
-) -> Result<MappingHandle, MappingError> {
+}
+
+/// Loads the vocabulary and builds the mapper.
+pub fn prepare(vocab_path: &std::path::Path, options: MappingOptions) -> Result<PreparedMapping, MappingError> {
     let vocab = Vocabulary::load(vocab_path)
         .map_err(|e| MappingError::Vocabulary { path: vocab_path.to_path_buf(), message: e.to_string() })?;
-    let mut mapper = Mapper::new(options.config.clone(), Arc::new(vocab))?;
-    // Graph versions only grow, across restarts too: continue after the highest one the store has seen.
-    mapper.set_graph_version(server.fleet_view().graph_version);
-    let store = Store::open_read_only(server.store_path())?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let stop2 = stop.clone();
-    let thread = std::thread::Builder::new()
-        .name("af-mapping".into())
-        .spawn(move || {
-            let mut worker = Worker { server, store, mapper, options, snapshots, cursor: 0, robots: BTreeSet::new() };
-            if let Err(e) = worker.run(&stop2) {
-                tracing::error!("mapping stopped: {e}");
-            }
-        })
-        .map_err(|e| MappingError::Vocabulary { path: vocab_path.to_path_buf(), message: format!("cannot start the mapping thread: {e}") })?;
-    Ok(MappingHandle { stop, thread: Some(thread) })
+    let mapper = Mapper::new(options.config.clone(), Arc::new(vocab))?;
+    Ok(PreparedMapping { mapper, options })
+}
+
+impl PreparedMapping {
+    /// Starts the mapping thread on `server`'s store, publishing snapshots into `snapshots`.
+    pub fn start(self, server: Arc<Server>, snapshots: SnapshotCell) -> Result<MappingHandle, MappingError> {
+        let PreparedMapping { mut mapper, options } = self;
+        // Graph versions only grow, across restarts too: continue after the highest one the store has seen.
+        mapper.set_graph_version(server.fleet_view().graph_version);
+        let store = Store::open_read_only(server.store_path())?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let thread = std::thread::Builder::new()
+            .name("af-mapping".into())
+            .spawn(move || {
+                let mut worker = Worker { server, store, mapper, options, snapshots, cursor: 0, robots: BTreeSet::new() };
+                if let Err(e) = worker.run(&stop2) {
+                    tracing::error!("mapping stopped: {e}");
+                }
+            })
+            .map_err(MappingError::Thread)?;
+        Ok(MappingHandle { stop, thread: Some(thread) })
+    }
 }
 
 struct Worker {

@@ -50,7 +50,12 @@ fn server_and_agent_killed_mid_stream_lose_and_duplicate_nothing() {
     std::thread::sleep(Duration::from_millis(1500));
     let server = start_server(Path::new(EXE), "restarts", port, &store);
     let after_restart = (count(&store, "kilo"), count(&store, "lima"));
-    assert_eq!(at_kill, after_restart, "the store is what was committed before the kill");
+    // Nothing committed before the kill is lost. (Agents resend as soon as the link is back, so the
+    // restarted server may already have stored more by the time it says it is ready.)
+    assert!(
+        after_restart.0 >= at_kill.0 && after_restart.1 >= at_kill.1,
+        "the store lost committed keyframes: {at_kill:?} at the kill, {after_restart:?} after the restart"
+    );
     assert!(at_kill.0 < KEYFRAMES && at_kill.1 < KEYFRAMES, "the kill came mid-stream: {at_kill:?}");
 
     // Then kill one agent mid-stream and restart it on the same outbox: it resends what was not

@@ -83,23 +83,28 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .try_init();
     let config = args.load()?;
-    let mapping = if args.no_mapping { None } else { Some(mapping_options(args, &config)?) };
-    let state = if config.api.enabled { Some(ApiState::from_config(&config)?) } else { None };
+    // Everything slow or fallible comes before the link starts, so that "ready" follows at once and a
+    // restarted server does not ingest for long before saying so.
+    let mapping = if args.no_mapping {
+        None
+    } else {
+        Some(crate::mapping::prepare(&args.vocab, mapping_options(args, &config)?).context("preparing the mapping")?)
+    };
+    let api_parts = if config.api.enabled {
+        let listener = api::bind(&config.api.listen)
+            .with_context(|| format!("binding the HTTP API to {}", config.api.listen))?;
+        Some((listener, ApiState::from_config(&config)?))
+    } else {
+        None
+    };
     let server = Arc::new(Server::start(&config).context("starting the server link")?);
-    let snapshots = state.as_ref().map(ApiState::snapshots).unwrap_or_default();
-    let mapper = match mapping {
-        Some(options) => Some(
-            crate::mapping::start(server.clone(), &args.vocab, options, snapshots)
-                .context("starting the mapping")?,
-        ),
+    let snapshots = api_parts.as_ref().map(|(_, s)| s.snapshots()).unwrap_or_default();
+    let api = match api_parts {
+        Some((listener, state)) => Some(api::spawn(listener, state.with_live(server.clone()))?),
         None => None,
     };
-    let api = match state {
-        Some(state) => {
-            let listener = api::bind(&config.api.listen)
-                .with_context(|| format!("binding the HTTP API to {}", config.api.listen))?;
-            Some(api::spawn(listener, state.with_live(server.clone()))?)
-        }
+    let mapper = match mapping {
+        Some(m) => Some(m.start(server.clone(), snapshots).context("starting the mapping")?),
         None => None,
     };
     let stored = Store::open_read_only(server.store_path())?.keyframe_count(None)?;
