@@ -56,7 +56,7 @@ impl Default for MergeConfig {
             rotation_tolerance_deg: 3.0,
             rotation_tolerance_deg_per_m: 0.3,
             max_pending: 200,
-            single_place_view_consistency: 0.53,
+            single_place_view_consistency: 0.57,
         }
     }
 }
