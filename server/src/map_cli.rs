@@ -208,15 +208,6 @@ fn loop_precision(s: &Snapshot, truth: &GroundTruth, out: &mut impl Write) -> an
     Ok((checked, wrong))
 }
 
-fn status_name(s: LoopStatus) -> &'static str {
-    match s {
-        LoopStatus::Accepted => "accepted",
-        LoopStatus::Pending => "pending",
-        LoopStatus::RejectedConsistency => "rejected_consistency",
-        LoopStatus::RejectedGraph => "rejected_graph",
-    }
-}
-
 fn write_outputs(s: &Snapshot, dir: &Path) -> anyhow::Result<()> {
     let write = |name: &str, bytes: &[u8]| -> anyhow::Result<()> {
         let path = dir.join(name);
@@ -258,7 +249,7 @@ fn write_outputs(s: &Snapshot, dir: &Path) -> anyhow::Result<()> {
             l.to.seq,
             l.inliers,
             l.inter_robot,
-            status_name(l.status),
+            l.status.as_str(),
             t.x,
             t.y,
             t.z,

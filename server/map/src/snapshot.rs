@@ -70,6 +70,18 @@ pub enum LoopStatus {
     RejectedGraph,
 }
 
+impl LoopStatus {
+    /// The name used in JSON, CSV and metrics labels (the serde name).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LoopStatus::Accepted => "accepted",
+            LoopStatus::Pending => "pending",
+            LoopStatus::RejectedConsistency => "rejected_consistency",
+            LoopStatus::RejectedGraph => "rejected_graph",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct LoopInfo {
     /// The newer keyframe (the query) and the older one (the match).

@@ -618,15 +618,6 @@ async fn map(State(state): State<ApiState>, q: Result<Query<HashMap<String, Stri
     .await
 }
 
-fn status_name(s: LoopStatus) -> &'static str {
-    match s {
-        LoopStatus::Accepted => "accepted",
-        LoopStatus::Pending => "pending",
-        LoopStatus::RejectedConsistency => "rejected_consistency",
-        LoopStatus::RejectedGraph => "rejected_graph",
-    }
-}
-
 const LOOP_STATUSES: [LoopStatus; 4] =
     [LoopStatus::Accepted, LoopStatus::Pending, LoopStatus::RejectedConsistency, LoopStatus::RejectedGraph];
 
@@ -653,7 +644,7 @@ async fn loops(State(state): State<ApiState>, q: Result<Query<HashMap<String, St
                 "from": l.from,
                 "to": l.to,
                 "inter_robot": l.inter_robot,
-                "status": status_name(l.status),
+                "status": l.status.as_str(),
                 "inliers": l.inliers,
                 "t_from_to": pose_json(&l.t_from_to),
                 "merged_map": if same { mf.as_ref().map(map_label) } else { None },
@@ -677,7 +668,7 @@ async fn graph(State(state): State<ApiState>, q: Result<Query<HashMap<String, St
     }
     let mut by_status = serde_json::Map::new();
     for st in LOOP_STATUSES {
-        by_status.insert(status_name(st).into(), s.loops.iter().filter(|l| l.status == st).count().into());
+        by_status.insert(st.as_str().into(), s.loops.iter().filter(|l| l.status == st).count().into());
     }
     json_response(json!({
         "graph_version": s.graph_version,
@@ -797,7 +788,7 @@ async fn metrics(State(state): State<ApiState>) -> ApiResult {
             let _ = writeln!(
                 out,
                 "af_loops{{status=\"{}\"}} {}",
-                status_name(st),
+                st.as_str(),
                 s.loops.iter().filter(|l| l.status == st).count()
             );
         }
