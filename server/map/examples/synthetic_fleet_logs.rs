@@ -18,7 +18,6 @@ use af_common::config::PoseConfig;
 use af_common::protocol::Limits;
 use af_common::protocol::log::LogWriter;
 use af_common::tum::{Trajectory, write_tum};
-use nalgebra::Vector3;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = PathBuf::from(
@@ -27,63 +26,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             .ok_or("usage: synthetic_fleet_logs OUT_DIR")?,
     );
     std::fs::create_dir_all(&out)?;
-    let w = common::world(
-        42,
-        [-4.0, -4.0, 0.0],
-        [20.0, 10.0, 2.5],
-        20_000,
-        Some((
-            Vector3::new(9.5, 0.0, 1.2),
-            1.5,
-            Vector3::new(8.0, 6.0, 0.0),
-        )),
-    );
-    let (step, turn) = (0.3, 15f64.to_radians());
-    let noise = common::Noise::default();
-    let paths = [
-        (
-            "a",
-            vec![
-                [0.0, 0.0],
-                [8.0, 0.0],
-                [8.0, 6.0],
-                [0.0, 6.0],
-                [0.0, 0.0],
-                [8.0, 0.0],
-                [8.0, 3.0],
-            ],
-            0.0,
-        ),
-        (
-            "b",
-            vec![
-                [8.0, 6.0],
-                [0.0, 6.0],
-                [0.0, 0.0],
-                [8.0, 0.0],
-                [8.0, 6.0],
-                [4.0, 6.0],
-            ],
-            0.17,
-        ),
-        (
-            "c",
-            vec![
-                [8.0, 0.0],
-                [8.0, 6.0],
-                [16.0, 6.0],
-                [16.0, 0.0],
-                [8.0, 0.0],
-                [8.0, 6.0],
-                [12.0, 6.0],
-            ],
-            -10.0,
-        ),
-    ];
+    let runs = common::aliasing_fleet(0);
     let mut fleet = String::from("name = \"synthetic\"\nknown_starts = true\n");
-    for (i, (robot, waypoints, stamp0)) in paths.iter().enumerate() {
-        let gt = common::path(waypoints, 1.0, step, turn);
-        let run = common::simulate(robot, &w, gt, *stamp0, 0.5, &noise, 1 + i as u64);
+    for run in &runs {
+        let robot = &run.robot;
         let mut log = LogWriter::create(
             &out.join(format!("{robot}.afkl")),
             robot,

@@ -313,3 +313,80 @@ pub fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
         se3::so3_angle(&d.rotation).to_degrees(),
     )
 }
+
+/// The world: landmarks around two 8 x 6 m rectangles side by side, and a copy of the landmarks within
+/// 1.5 m of (9.5, 0, 1.2) (seen when approaching the corner (8, 0) heading +x) moved to (17.5, 6, 1.2), which
+/// robot c approaches the same way along its top side.
+fn fleet_world(seed: u64) -> World {
+    world(
+        42 + seed,
+        [-4.0, -4.0, 0.0],
+        [20.0, 10.0, 2.5],
+        20_000,
+        Some((
+            Vector3::new(9.5, 0.0, 1.2),
+            1.5,
+            Vector3::new(8.0, 6.0, 0.0),
+        )),
+    )
+}
+
+fn fleet_runs(w: &World, seed: u64) -> Vec<Run> {
+    let step = 0.3;
+    let turn = 15f64.to_radians();
+    let noise = Noise::default();
+    // a: one and a half laps of the left rectangle; b: the same rectangle from another corner; c: the right
+    // rectangle clockwise, sharing the side x = 8 (heading +y) with both. c starts 10 s earlier, so it sees
+    // the copy of the patch before a reaches the shared side: the look-alike loops arrive before any merge.
+    let a = path(
+        &[
+            [0.0, 0.0],
+            [8.0, 0.0],
+            [8.0, 6.0],
+            [0.0, 6.0],
+            [0.0, 0.0],
+            [8.0, 0.0],
+            [8.0, 3.0],
+        ],
+        1.0,
+        step,
+        turn,
+    );
+    let b = path(
+        &[
+            [8.0, 6.0],
+            [0.0, 6.0],
+            [0.0, 0.0],
+            [8.0, 0.0],
+            [8.0, 6.0],
+            [4.0, 6.0],
+        ],
+        1.0,
+        step,
+        turn,
+    );
+    let c = path(
+        &[
+            [8.0, 0.0],
+            [8.0, 6.0],
+            [16.0, 6.0],
+            [16.0, 0.0],
+            [8.0, 0.0],
+            [8.0, 6.0],
+            [12.0, 6.0],
+        ],
+        1.0,
+        step,
+        turn,
+    );
+    vec![
+        simulate("a", w, a, 0.0, 0.5, &noise, 1 + 10 * seed),
+        simulate("b", w, b, 0.17, 0.5, &noise, 2 + 10 * seed),
+        simulate("c", w, c, -10.0, 0.5, &noise, 3 + 10 * seed),
+    ]
+}
+
+/// The mapping tests' fleet: three robots through the world of [`fleet_world`] (see [`fleet_runs`]).
+pub fn aliasing_fleet(seed: u64) -> Vec<Run> {
+    fleet_runs(&fleet_world(seed), seed)
+}
