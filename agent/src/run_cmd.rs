@@ -2,11 +2,11 @@
 //! real time, or faster), tracked by the masked odometry, and its keyframes and poses go to the server over
 //! the fleet link; the peer mask comes from the server's fleet state, so peers are masked even when silent.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use af_agent::fusion::peers::PeerBox;
-use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, replay_with};
+use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, replay_with};
 use af_agent::fusion::hello_from_calibration;
 use af_agent::link::Link;
 use af_agent::link::stream::load_agent_config;
@@ -15,6 +15,8 @@ use af_common::protocol::{Keyframe, KeyframeId, Pose};
 use af_common::tum;
 use af_vo::FrameResult;
 use anyhow::{Context, Result, bail};
+
+use crate::vo_cmd::{load_config, load_ssl};
 use nalgebra::Isometry3;
 
 #[derive(clap::Args)]
@@ -130,22 +132,6 @@ impl ReplayHooks for LiveHooks<'_> {
     }
 }
 
-fn load_vo(path: Option<&Path>) -> Result<VoConfig> {
-    match path {
-        Some(p) => Ok(VoConfig::load(p)?),
-        None if Path::new("configs/vo.toml").exists() => Ok(VoConfig::load(Path::new("configs/vo.toml"))?),
-        None => Ok(VoConfig::default()),
-    }
-}
-
-fn load_ssl(path: Option<&Path>) -> Result<af_ssl::SslConfig> {
-    match path {
-        Some(p) => Ok(af_ssl::SslConfig::load(p)?),
-        None if Path::new("configs/ssl.toml").exists() => Ok(af_ssl::SslConfig::load(Path::new("configs/ssl.toml"))?),
-        None => Ok(af_ssl::SslConfig::default()),
-    }
-}
-
 pub fn run(args: &RunArgs) -> Result<()> {
     let _ = tracing_subscriber::fmt()
         .with_env_filter(
@@ -164,7 +150,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let config = load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &args.connect, args.outbox.as_deref())?;
     let opts = ReplayOptions {
         mode: args.mask,
-        config: load_vo(args.vo_config.as_deref())?,
+        config: load_config(args.vo_config.as_deref())?,
         ssl: load_ssl(args.ssl_config.as_deref())?,
         frames: None,
         live_peers: true,

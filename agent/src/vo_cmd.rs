@@ -80,7 +80,8 @@ pub struct VoBenchArgs {
     with_ssl: bool,
 }
 
-fn load_config(path: Option<&Path>) -> Result<VoConfig> {
+/// The odometry configuration: `path`, else configs/vo.toml when present, else the built-in values.
+pub(crate) fn load_config(path: Option<&Path>) -> Result<VoConfig> {
     match path {
         Some(p) => Ok(VoConfig::load(p)?),
         None if Path::new(DEFAULT_CONFIG).exists() => Ok(VoConfig::load(Path::new(DEFAULT_CONFIG))?),
@@ -88,13 +89,18 @@ fn load_config(path: Option<&Path>) -> Result<VoConfig> {
     }
 }
 
+/// The SSL constants: `path`, else configs/ssl.toml when present, else the reference values.
+pub(crate) fn load_ssl(path: Option<&Path>) -> Result<af_ssl::SslConfig> {
+    match path {
+        Some(p) => Ok(af_ssl::SslConfig::load(p)?),
+        None if Path::new(DEFAULT_SSL).exists() => Ok(af_ssl::SslConfig::load(Path::new(DEFAULT_SSL))?),
+        None => Ok(af_ssl::SslConfig::default()),
+    }
+}
+
 pub fn run(args: &VoArgs) -> Result<()> {
     let config = load_config(args.config.as_deref())?;
-    let ssl = match &args.ssl_config {
-        Some(p) => af_ssl::SslConfig::load(p)?,
-        None if Path::new(DEFAULT_SSL).exists() => af_ssl::SslConfig::load(Path::new(DEFAULT_SSL))?,
-        None => af_ssl::SslConfig::default(),
-    };
+    let ssl = load_ssl(args.ssl_config.as_deref())?;
     let opts = ReplayOptions { mode: args.mask, config, ssl, frames: args.frames, live_peers: false };
     let mut hooks = LogHooks(None);
     if let Some(path) = &args.log {
