@@ -1,6 +1,7 @@
 //! `af-server map-bench`: mapping speed at fleet scale on the synthetic fleet ([`af_map::bench`]): builds a
 //! map of `--keyframes` keyframes, then times the loop query, one verification and the incremental
-//! optimisation against the full GNC. Prints one summary line on stdout and a line of context on stderr.
+//! optimisation (on the held factor extended by new keyframes) against two baselines of the same run: the
+//! same optimisation factorising every time, and the full GNC. Prints one summary line on stdout and a line of context on stderr.
 
 use af_map::bench::{BenchParams, run as run_bench};
 use anyhow::Result;

@@ -6,6 +6,7 @@ use crate::GraphError;
 use crate::graph::PoseGraph;
 use crate::lie::{ErrorModel, GraphPose};
 use crate::solver::LinearSystem;
+use nalgebra::{SMatrix, SVector};
 
 /// Nonlinear least-squares method.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -57,6 +58,9 @@ pub struct OptimizerOptions {
     pub damping: Damping,
     /// Threads for the factorisation; 1 runs sequentially.
     pub threads: usize,
+    /// Nodes with which a solve may border the Cholesky factor held from an earlier solve instead of
+    /// factorising (see [`Optimizer`], "Extending the held factor"); 0 always factorises.
+    pub max_extension: usize,
 }
 
 impl Default for OptimizerOptions {
@@ -70,6 +74,7 @@ impl Default for OptimizerOptions {
             step_tolerance: 1e-10,
             damping: Damping::default(),
             threads: 1,
+            max_extension: 0,
         }
     }
 }
@@ -102,12 +107,40 @@ pub struct Report {
     pub termination: Termination,
     /// True when the sparsity pattern changed and the symbolic factorisation was recomputed.
     pub symbolic_analysis: bool,
+    /// True when the steps were taken on the held factor extended by the new nodes and edges (no
+    /// factorisation at all; see [`Optimizer`]).
+    pub extended: bool,
     pub time: Duration,
 }
 
 /// Reusable optimiser: keeps the linear system (pattern, symbolic factorisation, workspace) across calls, so
 /// optimising again after adding edges or nodes, or after changing kernels, costs only numeric work until the
 /// sparsity pattern changes.
+///
+/// # Extending the held factor
+/// With [`OptimizerOptions::max_extension`] > 0 a solve on a graph that grew since the last factorisation
+/// need not factorise at all. The Cholesky factor `M = L L^T` held from the last solve stands for the
+/// Hessian of the edges it covered (frozen at that linearisation), and the new nodes and edges border it
+/// exactly: with `I` the old free nodes that new edges touch and `N` the new nodes, a step solves
+///
+/// ```text
+/// [ M + P A P^T   P B ] [d_O]     [g_O]
+/// [ B^T P^T       C   ] [d_N] = - [g_N]
+/// ```
+///
+/// (`P` selects `I`'s blocks; `A`, `B`, `C` the new edges' Hessian blocks; `g` the exact gradient of every
+/// edge at the current poses). `X = L^-1 P` is sparse (forward substitution of a unit block only reaches
+/// the supernodes on its path to the root of the elimination tree) and kept per factor and interface node,
+/// so a step costs one forward and one backward substitution, `X^T X` for new interface nodes and a dense
+/// system of `|I| + |N|` blocks, instead of a symbolic analysis and a numeric factorisation. It is a
+/// Gauss-Newton step whose Hessian is exact for the new edges and slightly stale for the old ones (a
+/// quasi-Newton step); with the exact gradient successive calls converge to the same optimum. Weights
+/// (GNC) may differ from 1 on the new edges only.
+///
+/// A solve factorises instead when no factor is held, the gauge or the active edges changed, more than
+/// `max_extension` nodes would border the factor, or a step does not lower the cost; a step whose cost
+/// decrease falls short of a quarter of the predicted one is taken, but the next solve factorises (the
+/// frozen Hessian has gone stale).
 pub struct Optimizer<const D: usize> {
     pub options: OptimizerOptions,
     system: Option<LinearSystem<D>>,
@@ -151,6 +184,267 @@ impl<const D: usize> Optimizer<D> {
         cost_at(graph, &graph.poses, self.options.error_model, weights)
     }
 
+    /// Up to `max_iterations` steps on the held factor extended by the new nodes and edges; None when the
+    /// first one cannot be taken (the caller factorises instead).
+    fn extended_steps<P: GraphPose<D>>(
+        &mut self,
+        graph: &mut PoseGraph<P, D>,
+        weights: Option<&[f64]>,
+        start: Instant,
+    ) -> Result<Option<Report>, GraphError> {
+        let mut total: Option<Report> = None;
+        for _ in 0..self.options.max_iterations.max(1) {
+            let Some(step) = self.extended_step(graph, weights)? else {
+                break;
+            };
+            let converged = step.termination == Termination::Converged
+                || step.initial_cost - step.final_cost
+                    <= self.options.relative_decrease * step.initial_cost;
+            let r = match total.as_mut() {
+                Some(r) => {
+                    r.iterations += 1;
+                    r.final_cost = step.final_cost;
+                    r.rejected_steps += step.rejected_steps;
+                    r
+                }
+                None => total.insert(step),
+            };
+            if converged {
+                r.termination = Termination::Converged;
+                break;
+            }
+            r.termination = Termination::MaxIterations;
+        }
+        if let Some(r) = total.as_mut() {
+            r.time = start.elapsed();
+        }
+        Ok(total)
+    }
+
+    /// One step on the held factor bordered by the nodes and edges added since it was computed (see
+    /// "Extending the held factor"); None when it cannot apply or would not lower the cost.
+    fn extended_step<P: GraphPose<D>>(
+        &mut self,
+        graph: &mut PoseGraph<P, D>,
+        weights: Option<&[f64]>,
+    ) -> Result<Option<Report>, GraphError> {
+        let max_extension = self.options.max_extension;
+        let model = self.options.error_model;
+        let Some(system) = self.system.as_mut() else {
+            return Ok(None);
+        };
+        let Some((n_old, e_old)) = system.factored() else {
+            return Ok(None);
+        };
+        let (n_nodes, n_edges) = (graph.num_nodes(), graph.num_edges());
+        if n_nodes < n_old || n_edges < e_old || system.n() == 0 {
+            return Ok(None);
+        }
+        // The factor holds each old edge at weight 1, or 0 if it was switched off; only new edges may
+        // carry other weights.
+        let weight = |k: usize| weights.map_or(1.0, |w| w[k]);
+        if (0..e_old).any(|k| weight(k) != if system.is_active(k) { 1.0 } else { 0.0 }) {
+            return Ok(None);
+        }
+        let active: Option<Vec<bool>> = weights.map(|w| w.iter().map(|&x| x > 0.0).collect());
+        let fixed = graph.gauge_fixed_over(active.as_deref());
+        if fixed[..n_old] != system.fixed()[..n_old] || fixed[n_old..].iter().any(|&f| f) {
+            return Ok(None);
+        }
+        // Extension blocks: interface nodes first, then the new nodes, in order of appearance.
+        let mut interface: Vec<usize> = Vec::new();
+        let mut block_of: std::collections::HashMap<usize, usize> = Default::default();
+        for &(i, j) in &graph.ends[e_old..] {
+            for v in [i, j] {
+                if v < n_old && !fixed[v] && !block_of.contains_key(&v) {
+                    block_of.insert(v, interface.len());
+                    interface.push(v);
+                }
+            }
+        }
+        let (ni, nn) = (interface.len(), n_nodes - n_old);
+        if ni + nn > max_extension {
+            return Ok(None);
+        }
+        for v in n_old..n_nodes {
+            block_of.insert(v, ni + (v - n_old));
+        }
+        let m = (ni + nn) * D;
+        let mi = ni * D;
+        let n = system.n();
+
+        // Exact gradient of every edge; Hessian blocks of the new edges over the extension blocks.
+        let mut g_old = vec![0.0; n];
+        let mut g_ext = nalgebra::DVector::<f64>::zeros(m);
+        let mut h_ext = nalgebra::DMatrix::<f64>::zeros(m, m);
+        let mut add_g =
+            |v: usize, g: &SVector<f64, D>, sign: f64, g_ext: &mut nalgebra::DVector<f64>| {
+                if v >= n_old {
+                    let b = block_of[&v] * D;
+                    for r in 0..D {
+                        g_ext[b + r] += sign * g[r];
+                    }
+                } else if let Some(var) = system.var(v) {
+                    for r in 0..D {
+                        g_old[var * D + r] += sign * g[r];
+                    }
+                }
+            };
+        let mut initial_cost = 0.0;
+        for (k, edge) in graph.edges().iter().enumerate() {
+            let (i, j) = graph.ends[k];
+            let lin = P::linearize(model, &graph.z_inv[k], &graph.poses[i], &graph.poses[j]);
+            let omega_e = edge.information * lin.error;
+            let s = lin.error.dot(&omega_e);
+            initial_cost += 0.5 * weights.map_or(1.0, |w| w[k]) * edge.kernel.cost(s);
+            let w = edge_weight(edge.kernel.weight(s), weights, k);
+            let b = lin.jac_e.transpose() * (omega_e * w);
+            add_g(j, &b, 1.0, &mut g_ext);
+            add_g(i, &(lin.adjoint.transpose() * b), -1.0, &mut g_ext);
+            if k < e_old {
+                continue;
+            }
+            let mj = lin.jac_e.transpose()
+                * ((edge.information * w.max(HESSIAN_WEIGHT_FLOOR)) * lin.jac_e);
+            let ni_ = lin.adjoint.transpose() * mj;
+            let hii = ni_ * lin.adjoint;
+            let hij = -ni_;
+            let (bi, bj) = (block_of.get(&i).copied(), block_of.get(&j).copied());
+            let mut put = |a: usize, b: usize, blk: &SMatrix<f64, D, D>| {
+                let mut v = h_ext.fixed_view_mut::<D, D>(a * D, b * D);
+                v += blk;
+            };
+            if let Some(a) = bi {
+                put(a, a, &hii);
+            }
+            if let Some(b) = bj {
+                put(b, b, &mj);
+            }
+            if let (Some(a), Some(b)) = (bi, bj) {
+                put(a, b, &hij);
+                put(b, a, &hij.transpose());
+            }
+        }
+
+        // With M = L L^T: u = L^-1 g_O, X = L^-1 P (sparse: the supernodal paths of the interface blocks),
+        // P^T M^-1 g_O = X^T u and K = P^T M^-1 P = X^T X.
+        let mut u = g_old.clone();
+        system.forward(&mut u)?;
+        for &v in &interface {
+            system.interface_column(v)?;
+        }
+        let mut kmat = nalgebra::DMatrix::<f64>::zeros(mi, mi);
+        for a in 0..ni {
+            for b in a..ni {
+                let p = system.interface_product(interface[a], interface[b]);
+                kmat.fixed_view_mut::<D, D>(a * D, b * D).copy_from(&p);
+                if b != a {
+                    kmat.fixed_view_mut::<D, D>(b * D, a * D)
+                        .copy_from(&p.transpose());
+                }
+            }
+        }
+        // [I + K A, K B; B^T, C] [s; d_N] = [-P^T M^-1 g_O; -g_N].
+        let a_blk = h_ext.view((0, 0), (mi, mi)).into_owned();
+        let b_blk = h_ext.view((0, mi), (mi, m - mi)).into_owned();
+        let mut lhs = nalgebra::DMatrix::<f64>::zeros(m, m);
+        lhs.view_mut((0, 0), (mi, mi))
+            .copy_from(&(nalgebra::DMatrix::<f64>::identity(mi, mi) + &kmat * &a_blk));
+        lhs.view_mut((0, mi), (mi, m - mi))
+            .copy_from(&(&kmat * &b_blk));
+        lhs.view_mut((mi, 0), (m - mi, mi))
+            .copy_from(&b_blk.transpose());
+        lhs.view_mut((mi, mi), (m - mi, m - mi))
+            .copy_from(&h_ext.view((mi, mi), (m - mi, m - mi)));
+        let mut rhs = nalgebra::DVector::<f64>::zeros(m);
+        for (a, &v) in interface.iter().enumerate() {
+            let py = system.interface(v).dot_dense(&u);
+            for r in 0..D {
+                rhs[a * D + r] = -py[r];
+            }
+        }
+        for r in mi..m {
+            rhs[r] = -g_ext[r];
+        }
+        let sol = if m == 0 {
+            rhs
+        } else {
+            use faer::linalg::solvers::Solve;
+            let lu = faer::Mat::<f64>::from_fn(m, m, |i, j| lhs[(i, j)]).partial_piv_lu();
+            let x = lu.solve(faer::Mat::<f64>::from_fn(m, 1, |i, _| rhs[i]));
+            nalgebra::DVector::<f64>::from_fn(m, |i, _| x[(i, 0)])
+        };
+        if !sol.iter().all(|v| v.is_finite()) {
+            return Ok(None);
+        }
+        // d_O = -M^-1 (g_O + P w) = -L^-T (u + X w), w = A s + B d_N.
+        let w = &a_blk * sol.rows(0, mi) + &b_blk * sol.rows(mi, m - mi);
+        for (a, &v) in interface.iter().enumerate() {
+            let wa = SVector::<f64, D>::from_fn(|r, _| w[a * D + r]);
+            system.interface(v).add_to(&wa, &mut u);
+        }
+        system.backward(&mut u)?;
+        let d_old: Vec<f64> = u.iter().map(|v| -v).collect();
+        // Predicted decrease of the quadratic model at its minimiser: -g^T d / 2.
+        let mut g_dot_d: f64 = g_old.iter().zip(&d_old).map(|(g, d)| g * d).sum();
+        for r in mi..m {
+            g_dot_d += g_ext[r] * sol[r];
+        }
+        let predicted = -0.5 * g_dot_d;
+        let candidate: Vec<P> = (0..n_nodes)
+            .map(|v| {
+                let pose = &graph.poses[v];
+                if v >= n_old {
+                    let b = block_of[&v] * D;
+                    pose.retract(&SVector::<f64, D>::from_fn(|r, _| sol[b + r]))
+                } else if let Some(var) = system.var(v) {
+                    pose.retract(&SVector::<f64, D>::from_column_slice(
+                        &d_old[var * D..(var + 1) * D],
+                    ))
+                } else {
+                    *pose
+                }
+            })
+            .collect();
+        let new_cost = cost_at(graph, &candidate, model, weights);
+        let actual = initial_cost - new_cost;
+        if !new_cost.is_finite() {
+            return Ok(None);
+        }
+        if actual < 0.0 {
+            // At the optimum to rounding the step cannot lower the cost: keep the poses, nothing to refactor.
+            if predicted.abs() <= 1e-12 * initial_cost.max(f64::MIN_POSITIVE) {
+                return Ok(Some(Report {
+                    initial_cost,
+                    final_cost: initial_cost,
+                    iterations: 1,
+                    rejected_steps: 1,
+                    termination: Termination::Converged,
+                    symbolic_analysis: false,
+                    extended: true,
+                    time: Duration::ZERO,
+                }));
+            }
+            // The frozen Hessian has gone stale: factorise afresh.
+            system.forget_factor();
+            return Ok(None);
+        }
+        if !(predicted > 0.0 && actual >= 0.25 * predicted) {
+            system.forget_factor();
+        }
+        graph.poses = candidate;
+        Ok(Some(Report {
+            initial_cost,
+            final_cost: new_cost,
+            iterations: 1,
+            rejected_steps: 0,
+            termination: Termination::MaxIterations,
+            symbolic_analysis: false,
+            extended: true,
+            time: Duration::ZERO,
+        }))
+    }
+
     pub(crate) fn optimize_weighted<P: GraphPose<D>>(
         &mut self,
         graph: &mut PoseGraph<P, D>,
@@ -160,6 +454,11 @@ impl<const D: usize> Optimizer<D> {
         let opts = self.options;
         if let Some(w) = weights {
             assert_eq!(w.len(), graph.num_edges(), "one weight per edge");
+        }
+        if opts.max_extension > 0
+            && let Some(report) = self.extended_steps(graph, weights, start)?
+        {
+            return Ok(report);
         }
         // Edges with weight zero (rejected by a robust solve) leave the sparsity pattern: with many wrong long
         // loop closures the fill-in they cause would dominate the cost of every factorisation.
@@ -186,6 +485,7 @@ impl<const D: usize> Optimizer<D> {
             rejected_steps: 0,
             termination: Termination::Trivial,
             symbolic_analysis: rebuilt,
+            extended: false,
             time: Duration::ZERO,
         };
         if system.n() == 0 || graph.num_edges() == 0 {

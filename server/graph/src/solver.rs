@@ -8,13 +8,16 @@
 
 use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt::factor::LltRegularization;
+use faer::sparse::linalg::cholesky::supernodal::{SupernodalLltRef, SymbolicSupernodalCholesky};
 use faer::sparse::linalg::cholesky::{
-    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymmetricOrdering,
+    CholeskySymbolicParams, LltRef, SymbolicCholesky, SymbolicCholeskyRaw, SymmetricOrdering,
     factorize_symbolic_cholesky,
 };
 use faer::sparse::linalg::{SupernodalThreshold, amd};
 use faer::sparse::{SparseColMatRef, SymbolicSparseColMat, SymbolicSparseColMatRef};
 use faer::{Conj, MatMut, Par, Side};
+use std::collections::HashMap;
+
 use nalgebra::{SMatrix, SVector};
 
 use crate::GraphError;
@@ -59,6 +62,26 @@ pub(crate) struct LinearSystem<const D: usize> {
     l_values: Vec<f64>,
     mem: MemBuffer,
     par: Par,
+    /// Nodes and edges the system covered when `l_values` last became a valid factor (None: no valid factor).
+    factored: Option<(usize, usize)>,
+    /// Supernode of every scalar column and the supernodal elimination tree (parent, NONE at a root).
+    supernode_of: Vec<usize>,
+    supernode_parent: Vec<usize>,
+    /// `L^-1 E_v` for interface nodes `v` and their products, for the held factor only (see
+    /// [`LinearSystem::interface_column`]).
+    interface: HashMap<usize, SparseColumns<D>>,
+    interface_products: HashMap<(usize, usize), SMatrix<f64, D, D>>,
+}
+
+/// `D` columns of `L^-1 E_v` (`E_v` the identity columns of one variable block). Forward substitution of a
+/// unit vector only reaches the supernodes on the path from its own to the root of the supernodal
+/// elimination tree, so the columns are stored over those supernodes only.
+pub(crate) struct SparseColumns<const D: usize> {
+    /// Reached supernodes, increasing, with the first scalar column of each and its width.
+    supernodes: Vec<(usize, usize, usize)>,
+    /// Per reached supernode, `width * D` values: column `c` of the block at `offset + c * width`.
+    offsets: Vec<usize>,
+    values: Vec<f64>,
 }
 
 fn parallelism(threads: usize) -> Par {
@@ -228,7 +251,13 @@ impl<const D: usize> LinearSystem<D> {
             symbolic,
             mem,
             par,
+            factored: None,
+            supernode_of: Vec::new(),
+            supernode_parent: Vec::new(),
+            interface: HashMap::new(),
+            interface_products: HashMap::new(),
         };
+        system.index_supernodes();
         system.map_edges(ends, &below);
         Ok(system)
     }
@@ -396,6 +425,9 @@ impl<const D: usize> LinearSystem<D> {
             self.values[s] = h + self.damping[k];
         }
         let matrix = SparseColMatRef::new(self.pattern.as_ref(), &self.values);
+        self.interface.clear();
+        self.interface_products.clear();
+        self.factored = None;
         let factored = self.symbolic.factorize_numeric_llt(
             &mut self.l_values,
             matrix,
@@ -414,6 +446,7 @@ impl<const D: usize> LinearSystem<D> {
             return false;
         };
         let factor: LltRef<'_, usize, f64> = factor;
+        self.factored = Some((self.var_of_node.len(), self.edge_slots.len()));
         for (s, g) in self.step.iter_mut().zip(&self.gradient) {
             *s = -g;
         }
@@ -440,8 +473,277 @@ impl<const D: usize> LinearSystem<D> {
         SVector::<f64, D>::from_column_slice(&self.step[var * D..(var + 1) * D])
     }
 
+    /// Nodes and edges covered by the last successful factorisation, if its factor is still held.
+    pub(crate) fn factored(&self) -> Option<(usize, usize)> {
+        self.factored.filter(|_| self.supernodal().is_some())
+    }
+
+    /// Drops the held factor: the next extended step refactorises instead.
+    pub(crate) fn forget_factor(&mut self) {
+        self.factored = None;
+        self.interface.clear();
+        self.interface_products.clear();
+    }
+
+    /// The fixed flags the system was built for.
+    pub(crate) fn fixed(&self) -> &[bool] {
+        &self.fixed
+    }
+
+    fn supernodal(&self) -> Option<&SymbolicSupernodalCholesky<usize>> {
+        match self.symbolic.raw() {
+            SymbolicCholeskyRaw::Supernodal(s) => Some(s),
+            SymbolicCholeskyRaw::Simplicial(_) => None,
+        }
+    }
+
+    fn index_supernodes(&mut self) {
+        let Some(sym) = self.supernodal() else {
+            return;
+        };
+        let n = sym.nrows();
+        let ns = sym.n_supernodes();
+        let mut of = vec![NONE; n];
+        for s in 0..ns {
+            let (b, e) = (sym.supernode_begin()[s], sym.supernode_end()[s]);
+            of[b..e].fill(s);
+        }
+        let parent = (0..ns)
+            .map(|s| sym.supernode(s).pattern().first().map_or(NONE, |&r| of[r]))
+            .collect();
+        self.supernode_of = of;
+        self.supernode_parent = parent;
+    }
+
+    fn factor_ref(&self) -> Result<SupernodalLltRef<'_, usize, f64>, GraphError> {
+        match (self.factored, self.supernodal()) {
+            (Some(_), Some(sym)) => Ok(SupernodalLltRef::new(sym, &self.l_values)),
+            _ => Err(GraphError::LinearSolver(
+                "no supernodal factorisation is held".into(),
+            )),
+        }
+    }
+
+    /// `b <- L^-1 b` (forward substitution with the held factor `M = L L^T`), one column of length
+    /// [`LinearSystem::n`].
+    pub(crate) fn forward(&mut self, b: &mut [f64]) -> Result<(), GraphError> {
+        self.sweep(b, true)
+    }
+
+    /// `b <- L^-T b`.
+    pub(crate) fn backward(&mut self, b: &mut [f64]) -> Result<(), GraphError> {
+        self.sweep(b, false)
+    }
+
+    fn sweep(&mut self, b: &mut [f64], forward: bool) -> Result<(), GraphError> {
+        let n = self.n();
+        if n == 0 {
+            return Ok(());
+        }
+        let mut mem = std::mem::replace(&mut self.mem, MemBuffer::new(StackReq::EMPTY));
+        let result = self.factor_ref().map(|factor| {
+            let rhs = MatMut::from_column_major_slice_mut(b, n, 1);
+            if forward {
+                factor.l_solve_with_conj(Conj::No, rhs, self.par, MemStack::new(&mut mem));
+            } else {
+                factor.l_transpose_solve_with_conj(
+                    Conj::No,
+                    rhs,
+                    self.par,
+                    MemStack::new(&mut mem),
+                );
+            }
+        });
+        self.mem = mem;
+        result
+    }
+
+    /// `L^-1 E_v` for a free node `v`, computed once per factor.
+    pub(crate) fn interface_column(
+        &mut self,
+        node: usize,
+    ) -> Result<&SparseColumns<D>, GraphError> {
+        if !self.interface.contains_key(&node) {
+            let var = self.var_of_node[node];
+            if var == NONE {
+                return Err(GraphError::LinearSolver(
+                    "interface node is not free".into(),
+                ));
+            }
+            let columns = self.forward_unit(var)?;
+            self.interface.insert(node, columns);
+        }
+        Ok(&self.interface[&node])
+    }
+
+    fn forward_unit(&self, var: usize) -> Result<SparseColumns<D>, GraphError> {
+        let factor = self.factor_ref()?;
+        let sym = factor.symbolic();
+        // The union of the paths from the block's supernode(s) to the root (increasing: parents come later).
+        let mut path = std::collections::BTreeSet::new();
+        for k in 0..D {
+            let mut s = self.supernode_of[var * D + k];
+            while s != NONE && path.insert(s) {
+                s = self.supernode_parent[s];
+            }
+        }
+        let mut supernodes = Vec::with_capacity(path.len());
+        let mut offsets = Vec::with_capacity(path.len());
+        let mut row_base = Vec::with_capacity(path.len());
+        let mut row_of: HashMap<usize, usize> = HashMap::new();
+        let (mut total, mut rows) = (0, 0);
+        for &s in &path {
+            let (b, e) = (sym.supernode_begin()[s], sym.supernode_end()[s]);
+            supernodes.push((s, b, e - b));
+            offsets.push(total);
+            row_base.push(rows);
+            for (k, r) in (b..e).enumerate() {
+                row_of.insert(r, rows + k);
+            }
+            total += (e - b) * D;
+            rows += e - b;
+        }
+        // Forward substitution on the reached rows, stored row-major (D values per row).
+        let mut x = vec![0.0; rows * D];
+        for c in 0..D {
+            let r = row_of[&(var * D + c)];
+            x[r * D + c] = 1.0;
+        }
+        let col_ptr_for_val = sym.col_ptr_for_val();
+        let mut targets: Vec<usize> = Vec::new();
+        for (i, &(s, _, w)) in supernodes.iter().enumerate() {
+            let pattern = sym.supernode(s).pattern();
+            // The supernode's values: column-major, (w + pattern) rows by w columns.
+            let nrows = w + pattern.len();
+            let vals = &self.l_values[col_ptr_for_val[s]..col_ptr_for_val[s + 1]];
+            targets.clear();
+            for &row in pattern {
+                targets.push(*row_of.get(&row).ok_or_else(|| {
+                    GraphError::LinearSolver("supernodal path is not closed".into())
+                })?);
+            }
+            let base = row_base[i];
+            for k in 0..w {
+                let col = &vals[k * nrows..(k + 1) * nrows];
+                let mut xk = [0.0; D];
+                for (c, v) in xk.iter_mut().enumerate() {
+                    x[(base + k) * D + c] /= col[k];
+                    *v = x[(base + k) * D + c];
+                }
+                if xk.iter().all(|&v| v == 0.0) {
+                    continue;
+                }
+                // x_top below k, then x[pattern] -= L_bot[:, k] x_k.
+                for r in k + 1..w {
+                    let l = col[r];
+                    for c in 0..D {
+                        x[(base + r) * D + c] -= l * xk[c];
+                    }
+                }
+                for (&t, &l) in targets.iter().zip(&col[w..]) {
+                    for c in 0..D {
+                        x[t * D + c] -= l * xk[c];
+                    }
+                }
+            }
+        }
+        // Pack column-major per supernode.
+        let mut values = vec![0.0; total];
+        for (i, &(_, _, w)) in supernodes.iter().enumerate() {
+            for k in 0..w {
+                for c in 0..D {
+                    values[offsets[i] + c * w + k] = x[(row_base[i] + k) * D + c];
+                }
+            }
+        }
+        Ok(SparseColumns {
+            supernodes,
+            offsets,
+            values,
+        })
+    }
+
+    /// `X_a^T X_b` for two interface nodes (their columns computed), cached per factor.
+    pub(crate) fn interface_product(&mut self, a: usize, b: usize) -> SMatrix<f64, D, D> {
+        let key = (a.min(b), a.max(b));
+        let p = match self.interface_products.get(&key) {
+            Some(p) => *p,
+            None => {
+                let p = self.interface[&key.0].dot(&self.interface[&key.1]);
+                self.interface_products.insert(key, p);
+                p
+            }
+        };
+        if a <= b { p } else { p.transpose() }
+    }
+
+    pub(crate) fn interface(&self, node: usize) -> &SparseColumns<D> {
+        &self.interface[&node]
+    }
+
     /// Number of stored nonzeros of the Hessian's lower triangle and of its Cholesky factor.
     pub(crate) fn sizes(&self) -> (usize, usize) {
         (self.values.len(), self.l_values.len())
+    }
+}
+
+impl<const D: usize> SparseColumns<D> {
+    /// `self^T other` over the supernodes both reach.
+    fn dot(&self, other: &Self) -> SMatrix<f64, D, D> {
+        let mut out = SMatrix::<f64, D, D>::zeros();
+        let (mut i, mut j) = (0, 0);
+        while i < self.supernodes.len() && j < other.supernodes.len() {
+            let (sa, sb) = (self.supernodes[i].0, other.supernodes[j].0);
+            if sa < sb {
+                i += 1;
+            } else if sb < sa {
+                j += 1;
+            } else {
+                let w = self.supernodes[i].2;
+                let (oa, ob) = (self.offsets[i], other.offsets[j]);
+                for r in 0..D {
+                    let xa = &self.values[oa + r * w..oa + (r + 1) * w];
+                    for c in 0..D {
+                        let xb = &other.values[ob + c * w..ob + (c + 1) * w];
+                        out[(r, c)] += xa.iter().zip(xb).map(|(p, q)| p * q).sum::<f64>();
+                    }
+                }
+                i += 1;
+                j += 1;
+            }
+        }
+        out
+    }
+
+    /// `self^T u` for a dense column `u`.
+    pub(crate) fn dot_dense(&self, u: &[f64]) -> SVector<f64, D> {
+        let mut out = SVector::<f64, D>::zeros();
+        for (i, &(_, b, w)) in self.supernodes.iter().enumerate() {
+            let o = self.offsets[i];
+            for c in 0..D {
+                out[c] += self.values[o + c * w..o + (c + 1) * w]
+                    .iter()
+                    .zip(&u[b..b + w])
+                    .map(|(p, q)| p * q)
+                    .sum::<f64>();
+            }
+        }
+        out
+    }
+
+    /// `u += self w`.
+    pub(crate) fn add_to(&self, w: &SVector<f64, D>, u: &mut [f64]) {
+        for (i, &(_, b, width)) in self.supernodes.iter().enumerate() {
+            let o = self.offsets[i];
+            for c in 0..D {
+                let wc = w[c];
+                for (dst, v) in u[b..b + width]
+                    .iter_mut()
+                    .zip(&self.values[o + c * width..o + (c + 1) * width])
+                {
+                    *dst += wc * v;
+                }
+            }
+        }
     }
 }

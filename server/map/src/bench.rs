@@ -10,7 +10,8 @@
 //!   transform before it is timed apart;
 //! - the geometric verification of one candidate pair (the candidates the queries returned);
 //! - one incremental [`Mapper::optimise`] after adding a keyframe that closed a loop in the graph (warm
-//!   start, the map's own robot continuing its walk);
+//!   start, the map's own robot continuing its walk), on the held factor extended by the new keyframes, and
+//!   as the baseline of the same run the same optimisation factorising the whole graph every time;
 //! - the full GNC re-judging every loop ([`Mapper::optimise_full`], what every optimisation did before the
 //!   incremental scheme), as the baseline.
 //!
@@ -32,6 +33,24 @@ use crate::snapshot::LoopStatus;
 use crate::synthetic::{self, Noise, Run};
 use crate::verify::{View, verify};
 use crate::vocab::{Descriptor, TrainParams, VocabError, Vocabulary};
+
+/// Timings of one series of incremental optimisations.
+#[derive(Default)]
+struct OptimiseSamples {
+    ms: Vec<f64>,
+    cpu: Vec<f64>,
+    again_ms: Vec<f64>,
+    iterations: usize,
+    fallbacks: usize,
+}
+
+impl OptimiseSamples {
+    /// Mean thread CPU time, when every sample had one.
+    fn cpu_mean(&self) -> Option<f64> {
+        (self.cpu.len() == self.ms.len() && !self.cpu.is_empty())
+            .then(|| self.cpu.iter().sum::<f64>() / self.cpu.len() as f64)
+    }
+}
 
 /// Keyframes between two optimisations while the map is built.
 pub const OPTIMISE_EVERY: usize = 50;
@@ -109,8 +128,12 @@ pub struct BenchResult {
     pub verify: Timing,
     pub verified: usize,
     pub optimise: Timing,
-    /// The optimisation repeated right after each measured one (same sparsity pattern, no new loop).
+    /// The optimisation repeated right after each measured one (no new keyframe).
     pub optimise_unchanged: Timing,
+    /// The baseline of the same run: the incremental optimisation factorising the whole graph every time
+    /// (`graph.incremental_extension = 0`), over the keyframes after the measured ones.
+    pub optimise_factorised: Timing,
+    pub optimise_factorised_cpu_ms: Option<f64>,
     /// Thread CPU time of the incremental optimisations (mean, ms), when measurable.
     pub optimise_cpu_ms: Option<f64>,
     /// Incremental optimisations measured that fell back to the full GNC.
@@ -129,7 +152,8 @@ impl fmt::Display for BenchResult {
         write!(
             f,
             "map-bench keyframes={} loops={} query_ms_mean={:.3} query_ms_p95={:.3} verify_ms_mean={:.3} \
-             optimise_ms_mean={:.2} optimise_ms_p95={:.2} cold_optimise_ms={:.2} build_s={:.1}",
+             optimise_ms_mean={:.2} optimise_ms_p95={:.2} factorised_ms_mean={:.2} factorised_ms_p95={:.2} \
+             optimise_ratio={:.3} cold_optimise_ms={:.2} build_s={:.1}",
             self.keyframes,
             self.loops,
             self.query.mean_ms,
@@ -137,6 +161,9 @@ impl fmt::Display for BenchResult {
             self.verify.mean_ms,
             self.optimise.mean_ms,
             self.optimise.p95_ms,
+            self.optimise_factorised.mean_ms,
+            self.optimise_factorised.p95_ms,
+            self.optimise.mean_ms / self.optimise_factorised.mean_ms,
             self.cold_optimise_ms,
             self.build_s
         )
@@ -150,7 +177,7 @@ impl BenchResult {
         format!(
             "map-bench context: maps={} merged_maps={} loops_found={} bow_ms_mean={:.3} queries={} \
              candidates_per_query={:.2} verified_pairs={}/{} optimise_samples={} optimise_iterations_mean={:.1} \
-             optimise_unchanged_ms_mean={:.2} optimise_unchanged_ms_p95={:.2} optimise_full_fallbacks={} optimise_cpu_ms_mean={} cold_iterations={} cold_optimise_cpu_ms={} \
+             optimise_unchanged_ms_mean={:.2} optimise_unchanged_ms_p95={:.2} optimise_full_fallbacks={} optimise_cpu_ms_mean={} factorised_cpu_ms_mean={} cold_iterations={} cold_optimise_cpu_ms={} \
              build_cpu_s={}",
             self.maps,
             self.merged_maps,
@@ -166,6 +193,7 @@ impl BenchResult {
             self.optimise_unchanged.p95_ms,
             self.optimise_full_fallbacks,
             cpu(self.optimise_cpu_ms),
+            cpu(self.optimise_factorised_cpu_ms),
             self.cold_iterations,
             cpu(self.cold_optimise_cpu_ms),
             cpu(self.build_cpu_s),
@@ -439,39 +467,47 @@ pub fn run(
     }
 
     // (c) Incremental optimisation after a keyframe that put a loop edge into the graph. Every tail
-    // keyframe is optimised after (as the live server would); only those with a new loop edge are timed.
-    let mut optimise_ms = Vec::new();
-    let mut optimise_cpu = Vec::new();
-    let mut iterations = 0usize;
-    let mut fallbacks = 0usize;
-    let mut again_ms = Vec::new();
-    for k in fed_of(0)..runs[0].keyframes.len() {
-        if optimise_ms.len() >= params.repetitions {
-            break;
-        }
-        let edges = mapper.graph().num_edges();
-        let (id, kf) = &runs[0].keyframes[k];
-        mapper.add_keyframe(&runs[0].robot, *id, kf)?;
-        // One odometry edge per keyframe; more edges are loops.
-        let new_loop = mapper.graph().num_edges() > edges + 1;
-        let cpu = thread_cpu_ns();
-        let t = Instant::now();
-        let report = mapper.optimise()?;
-        if new_loop {
-            optimise_ms.push(t.elapsed().as_secs_f64() * 1e3);
-            if let Some(c) = cpu_ms(cpu) {
-                optimise_cpu.push(c);
+    // keyframe is optimised after (as the live server would); only those with a new loop edge are timed:
+    // first with the configured extension of the held factor, then, as the baseline of the same run, with
+    // a factorisation on every optimisation (robot 0 walking on).
+    let extension = config.graph.incremental_extension;
+    let mut tail_keyframes = fed_of(0)..runs[0].keyframes.len();
+    let mut phase =
+        |mapper: &mut Mapper, samples: &mut OptimiseSamples| -> Result<(), BenchError> {
+            for k in tail_keyframes.by_ref() {
+                if samples.ms.len() >= params.repetitions {
+                    break;
+                }
+                let edges = mapper.graph().num_edges();
+                let (id, kf) = &runs[0].keyframes[k];
+                mapper.add_keyframe(&runs[0].robot, *id, kf)?;
+                // One odometry edge per keyframe; more edges are loops.
+                let new_loop = mapper.graph().num_edges() > edges + 1;
+                let cpu = thread_cpu_ns();
+                let t = Instant::now();
+                let report = mapper.optimise()?;
+                if new_loop {
+                    samples.ms.push(t.elapsed().as_secs_f64() * 1e3);
+                    if let Some(c) = cpu_ms(cpu) {
+                        samples.cpu.push(c);
+                    }
+                    samples.iterations += report.iterations;
+                    samples.fallbacks += usize::from(report.full_gnc);
+                    // The same solve again, no new keyframe.
+                    let t = Instant::now();
+                    mapper.optimise()?;
+                    samples.again_ms.push(t.elapsed().as_secs_f64() * 1e3);
+                }
             }
-            iterations += report.iterations;
-            fallbacks += usize::from(report.full_gnc);
-            // The same solve again, the sparsity pattern unchanged: numeric work only, no symbolic analysis.
-            let t = Instant::now();
-            mapper.optimise()?;
-            again_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        }
-    }
-    let optimise_cpu_ms = (optimise_cpu.len() == optimise_ms.len() && !optimise_cpu.is_empty())
-        .then(|| optimise_cpu.iter().sum::<f64>() / optimise_cpu.len() as f64);
+            Ok(())
+        };
+    let mut extended = OptimiseSamples::default();
+    phase(&mut mapper, &mut extended)?;
+    let mut factorised = OptimiseSamples::default();
+    mapper.set_incremental_extension(0);
+    phase(&mut mapper, &mut factorised)?;
+    mapper.set_incremental_extension(extension);
+    let optimise_cpu_ms = extended.cpu_mean();
 
     // (d) The full GNC (every loop re-judged) at the same size.
     let cpu = thread_cpu_ns();
@@ -480,7 +516,7 @@ pub fn run(
     let cold_optimise_ms = t.elapsed().as_secs_f64() * 1e3;
     let cold_optimise_cpu_ms = cpu_ms(cpu);
 
-    let samples = optimise_ms.len().max(1) as f64;
+    let samples = extended.ms.len().max(1) as f64;
     Ok(BenchResult {
         keyframes: order.len(),
         loops: accepted,
@@ -492,11 +528,13 @@ pub fn run(
         candidates_per_query: candidates as f64 / query.keyframes.len() as f64,
         verify: Timing::of(verify_ms),
         verified,
-        optimise: Timing::of(optimise_ms),
-        optimise_unchanged: Timing::of(again_ms),
         optimise_cpu_ms,
-        optimise_full_fallbacks: fallbacks,
-        optimise_iterations_mean: iterations as f64 / samples,
+        optimise_full_fallbacks: extended.fallbacks,
+        optimise_iterations_mean: extended.iterations as f64 / samples,
+        optimise: Timing::of(extended.ms),
+        optimise_unchanged: Timing::of(extended.again_ms),
+        optimise_factorised_cpu_ms: factorised.cpu_mean(),
+        optimise_factorised: Timing::of(factorised.ms),
         cold_optimise_ms,
         cold_optimise_cpu_ms,
         cold_iterations: cold.iterations,

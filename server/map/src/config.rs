@@ -73,8 +73,15 @@ pub struct GraphConfig {
     /// runs the full GNC again; in between only new loops are judged (see [`crate::mapper`], "Incremental
     /// optimisation"). 1 re-judges everything whenever loops were added.
     pub full_gnc_every: usize,
+    /// ... or this fraction of all loop edges in the graph, whichever is more: a full GNC costs in proportion
+    /// to the graph, so re-judging after a fixed count would make its share grow with the map.
+    pub full_gnc_fraction: f64,
     /// Linearisations of the incremental solve at most (the graph keeps converging over later calls).
     pub incremental_iterations: usize,
+    /// Nodes (keyframes added since the last factorisation, plus older keyframes their edges reach) the
+    /// incremental solve may border the held Cholesky factor with before it factorises again
+    /// ([`af_graph::Optimizer`], "Extending the held factor"); 0 factorises on every optimisation.
+    pub incremental_extension: usize,
     /// Odometry standard deviations assumed for a keyframe sent without an odometry edge in an epoch that
     /// already has keyframes (it is then linked to the epoch's latest keyframe through the odom poses).
     pub fallback_odometry_translation: f64,
@@ -87,7 +94,9 @@ impl Default for GraphConfig {
             gnc_threshold: 16.81,
             max_iterations: 50,
             full_gnc_every: 50,
+            full_gnc_fraction: 0.1,
             incremental_iterations: 1,
+            incremental_extension: 48,
             fallback_odometry_translation: 0.05,
             fallback_odometry_rotation_deg: 2.0,
         }
@@ -223,6 +232,11 @@ impl Validate for MapperConfig {
             self.graph.incremental_iterations > 0,
             "graph.incremental_iterations",
             "must be positive",
+        )?;
+        check(
+            self.graph.full_gnc_fraction.is_finite() && self.graph.full_gnc_fraction >= 0.0,
+            "graph.full_gnc_fraction",
+            "must be finite and >= 0",
         )?;
         check(
             self.graph.full_gnc_every > 0,

@@ -38,9 +38,14 @@
 //! solve are judged: a warm-started solve of at most `graph.incremental_iterations` linearisations (the
 //! graph converges over successive calls), after which the new edges are inliers when each one's squared
 //! error is within `graph.gnc_threshold` (GNC's own early exit), and GNC judges them (only them)
-//! otherwise. The full GNC, re-judging every
+//! otherwise. The warm-started solve does not factorise the graph either while it can avoid it: the
+//! optimiser holds the Cholesky factor of an earlier solve and borders it with the keyframes and edges
+//! added since ([`af_graph::Optimizer`], "Extending the held factor"; `graph.incremental_extension` bounds the
+//! border), so a new keyframe with its loops costs triangular solves, not a symbolic analysis and a
+//! factorisation of thousands of poses. The full GNC, re-judging every
 //! loop from scratch, still runs
-//! - when `graph.full_gnc_every` loop edges were added since the last full GNC;
+//! - when `max(graph.full_gnc_every, graph.full_gnc_fraction * loop edges)` loop edges were added since the
+//!   last full GNC (its cost grows with the graph, so its period does too);
 //! - when a held decision disagrees with the incremental solution (a held inlier's squared error above
 //!   `graph.gnc_threshold`, or a rejected loop's within it): new evidence contradicts an old decision;
 //! - when a merged map would be held together only by rejected loops (the full GNC then fixes a gauge
@@ -221,6 +226,7 @@ impl Mapper {
         }
         let options = OptimizerOptions {
             max_iterations: config.graph.max_iterations,
+            max_extension: config.graph.incremental_extension,
             ..Default::default()
         };
         Ok(Mapper {
@@ -244,6 +250,12 @@ impl Mapper {
 
     pub fn config(&self) -> &MapperConfig {
         &self.config
+    }
+
+    /// Changes `graph.incremental_extension` (0: factorise on every optimisation), e.g. to compare both.
+    pub fn set_incremental_extension(&mut self, nodes: usize) {
+        self.config.graph.incremental_extension = nodes;
+        self.optimizer.options.max_extension = nodes;
     }
 
     /// Continues the version count (e.g. from a store after a restart).
@@ -836,7 +848,9 @@ impl Mapper {
         };
         if self.loop_edges > 0 {
             let mut full = force_full
-                || self.since_full_gnc >= self.config.graph.full_gnc_every
+                || self.since_full_gnc as f64
+                    >= (self.config.graph.full_gnc_every as f64)
+                        .max(self.config.graph.full_gnc_fraction * self.loop_edges as f64)
                 || !self.held_connected();
             let mut weights = None;
             if !full {
