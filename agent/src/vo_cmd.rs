@@ -142,8 +142,9 @@ pub fn run(args: &VoArgs) -> Result<()> {
         );
     }
     eprintln!(
-        "vo: mask {} | tracking {:.1} ms/frame, masks {:.1} ms/frame, wall {:.1} s",
+        "vo: mask {} (obstacle half-width {:.3} m) | tracking {:.1} ms/frame, masks {:.1} ms/frame, wall {:.1} s",
         args.mask,
+        r.obstacle_half_width,
         1e3 * r.track_seconds / r.frames.len().max(1) as f64,
         1e3 * r.mask_seconds / r.frames.len().max(1) as f64,
         r.wall_seconds

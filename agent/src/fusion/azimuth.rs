@@ -9,6 +9,11 @@
 //! view maps to the left or right image border, on the side the direction lies.
 //!
 //! Azimuth is counter-clockwise from mic +x seen from above, so a larger azimuth is further left in the image.
+//!
+//! The paper sizes the region per robot type (10 degrees for the Spark, 20 for the manipulator) "because
+//! large-sized moving targets obscure more pixels at the same distance". [`obstacle_to_band`] makes that
+//! physical: a body of a given half-width, at the depth of the nearest non-floor surface near the peak's
+//! column, covers `fx r / d` pixels either side of it; the band is the union of that and the SSL region.
 
 use af_vo::Pinhole;
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -26,21 +31,12 @@ pub enum Column {
 
 /// Column of a source at azimuth `azimuth_deg` (mic frame) seen at camera depth `depth` metres.
 pub fn azimuth_to_column(azimuth_deg: f64, depth: f64, cam: &Pinhole, t_cam_mic: &Isometry3<f64>) -> Column {
-    let a = azimuth_deg.to_radians();
-    let dir = t_cam_mic.rotation * Vector3::new(a.cos(), a.sin(), 0.0);
-    let origin = t_cam_mic * Point3::origin();
-    // Side of a direction that does not reach the view: where its ray heads laterally in the camera.
-    let side = if dir.x < 0.0 { Column::LeftBorder } else { Column::RightBorder };
-    // p(r) = origin + r dir; the source is where p_z = depth, in front of the array (r > 0).
-    if dir.z <= 1e-9 {
-        return side;
-    }
-    let r = (depth - origin.z) / dir.z;
-    if r <= 0.0 {
-        return side;
-    }
-    let p = origin + dir * r;
-    let u = cam.fx * p.x / p.z + cam.cx;
+    let Some(u) = azimuth_to_u(azimuth_deg, depth, cam, t_cam_mic) else {
+        // Side of a direction that does not reach the view: where its ray heads laterally in the camera.
+        let a = azimuth_deg.to_radians();
+        let dir = t_cam_mic.rotation * Vector3::new(a.cos(), a.sin(), 0.0);
+        return if dir.x < 0.0 { Column::LeftBorder } else { Column::RightBorder };
+    };
     if u < -0.5 {
         Column::LeftBorder
     } else if u > cam.width as f64 - 0.5 {
@@ -48,6 +44,25 @@ pub fn azimuth_to_column(azimuth_deg: f64, depth: f64, cam: &Pinhole, t_cam_mic:
     } else {
         Column::Inside(u)
     }
+}
+
+/// Column of the pinhole projection of a source at azimuth `azimuth_deg` and camera depth `depth`, not clipped
+/// to the image (a source just outside the view gives a column beyond the border); `None` when the direction
+/// never reaches that depth in front of the array (behind or beside the camera).
+pub fn azimuth_to_u(azimuth_deg: f64, depth: f64, cam: &Pinhole, t_cam_mic: &Isometry3<f64>) -> Option<f64> {
+    let a = azimuth_deg.to_radians();
+    let dir = t_cam_mic.rotation * Vector3::new(a.cos(), a.sin(), 0.0);
+    let origin = t_cam_mic * Point3::origin();
+    // p(r) = origin + r dir; the source is where p_z = depth, in front of the array (r > 0).
+    if dir.z <= 1e-9 {
+        return None;
+    }
+    let r = (depth - origin.z) / dir.z;
+    if r <= 0.0 {
+        return None;
+    }
+    let p = origin + dir * r;
+    Some(cam.fx * p.x / p.z + cam.cx)
 }
 
 /// An inclusive range of image columns.
@@ -102,6 +117,103 @@ pub fn region_to_band(
         }
     }
     Band { u0: u0.max(0), u1: u1.min(w - 1) }
+}
+
+/// Quantile of the depths in the column window taken as the obstacle's distance. The sounding body in front
+/// is the nearest surface there, but the plain minimum would follow single noisy or flying pixels at depth
+/// edges; a body covering at least this fraction of the window's non-floor pixels is found.
+pub const NEAR_QUANTILE: f64 = 0.1;
+/// Points less than this high above the floor (the base frame's z = 0 plane) are floor, not obstacle: a tilted
+/// camera sees the floor within a metre or two in every column, nearer than most bodies standing on it.
+/// Generous against depth noise and camera shake (millimetres to centimetres at these ranges).
+pub const FLOOR_CLEARANCE: f64 = 0.1;
+/// Fewest depth samples in the window for a distance estimate; fewer fall back to the frame-wide rule.
+pub const MIN_DEPTH_SAMPLES: usize = 20;
+
+/// The physical obstacle-size prior behind an SSL peak: the sounding body is assumed to be up to
+/// `half_width` metres wide on either side of the source, and its distance is measured in the depth image.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObstaclePrior {
+    /// Horizontal half-width of the largest expected obstacle, metres.
+    pub half_width: f64,
+    /// Half-width of the column window searched for the obstacle's depth, degrees of azimuth (the SSL
+    /// direction grid's step: the peak is not known more finely).
+    pub window_deg: f64,
+    /// Pose of the camera in the robot's base frame, whose z = 0 plane is the floor.
+    pub t_base_cam: Isometry3<f64>,
+    /// Valid depth range of the sensor, metres.
+    pub depth_min: f64,
+    pub depth_max: f64,
+}
+
+/// Columns covered by an obstacle of horizontal half-width `half_width` metres whose facing surface is at
+/// camera depth `depth`, centred on column `u_center` (which may lie outside the image): `u_center -/+ fx r / d`,
+/// the exact span of a body facing the camera (on the optical axis, the angular half-width atan(r / d)).
+/// `None` when the span misses the image.
+pub fn obstacle_band(u_center: f64, half_width: f64, depth: f64, cam: &Pinhole) -> Option<Band> {
+    if !(depth > 0.0) || !(half_width >= 0.0) || !u_center.is_finite() {
+        return None;
+    }
+    let h = cam.fx * half_width / depth;
+    let (u0, u1) = ((u_center - h).floor() as i64, (u_center + h).ceil() as i64);
+    let w = cam.width as i64;
+    (u1 >= 0 && u0 <= w - 1).then(|| Band { u0: u0.max(0), u1: u1.min(w - 1) })
+}
+
+/// Depth (metres) of the nearest body in the columns of `window`: the [`NEAR_QUANTILE`] of the valid depths
+/// (within the sensor range) whose point lies at least [`FLOOR_CLEARANCE`] above the floor. Every second row
+/// and column is sampled (the body spans tens of pixels). `None` with fewer than [`MIN_DEPTH_SAMPLES`].
+pub fn obstacle_depth(depth: &[f32], cam: &Pinhole, window: Band, prior: &ObstaclePrior) -> Option<f64> {
+    let (w, h) = (cam.width, cam.height);
+    if depth.len() != w * h || window.u1 < 0 || window.u0 > w as i64 - 1 {
+        return None;
+    }
+    let (u0, u1) = (window.u0.max(0) as usize, window.u1.min(w as i64 - 1) as usize);
+    let (rot, t) = (prior.t_base_cam.rotation.to_rotation_matrix(), prior.t_base_cam.translation.vector);
+    // Height above the floor of a camera-frame point: the base z of t_base_cam * p.
+    let r2 = rot.matrix().row(2).transpose();
+    let mut zs: Vec<f64> = Vec::new();
+    for v in (0..h).step_by(2) {
+        for u in (u0..=u1).step_by(2) {
+            let z = depth[v * w + u] as f64;
+            if !(z >= prior.depth_min && z <= prior.depth_max) {
+                continue;
+            }
+            let p = cam.backproject(u as f64, v as f64, z);
+            if r2.dot(&p) + t.z >= FLOOR_CLEARANCE {
+                zs.push(z);
+            }
+        }
+    }
+    if zs.len() < MIN_DEPTH_SAMPLES {
+        return None;
+    }
+    let k = ((zs.len() - 1) as f64 * NEAR_QUANTILE).round() as usize;
+    Some(*zs.select_nth_unstable_by(k, f64::total_cmp).1)
+}
+
+/// The band an obstacle of the prior's size covers around an SSL peak at `peak_deg`: its depth measured in a
+/// window of `prior.window_deg` either side of the peak's column (placed at `locate_depth`, the frame-wide
+/// estimate), then the span of [`obstacle_band`] around the peak's column at that depth. `None` when the
+/// window is out of view, holds too little depth, or the body's span misses the image: the caller then keeps
+/// the SSL region alone.
+pub fn obstacle_to_band(
+    peak_deg: f64,
+    locate_depth: f64,
+    depth: &[f32],
+    cam: &Pinhole,
+    t_cam_mic: &Isometry3<f64>,
+    prior: &ObstaclePrior,
+) -> Option<Band> {
+    if !(prior.half_width > 0.0) {
+        return None;
+    }
+    let a = azimuth_to_u(peak_deg - prior.window_deg, locate_depth, cam, t_cam_mic)?;
+    let b = azimuth_to_u(peak_deg + prior.window_deg, locate_depth, cam, t_cam_mic)?;
+    let window = Band { u0: a.min(b).floor() as i64, u1: a.max(b).ceil() as i64 };
+    let d = obstacle_depth(depth, cam, window, prior)?;
+    let u = azimuth_to_u(peak_deg, d, cam, t_cam_mic)?;
+    obstacle_band(u, prior.half_width, d, cam)
 }
 
 #[cfg(test)]
@@ -180,5 +292,90 @@ mod tests {
         assert_eq!(b, Band { u0: 0, u1: 7 });
         // A region wider than the view covers it all.
         assert_eq!(region_to_band(-80.0, 0.0, 80.0, 2.0, &c, &t, 8), Band { u0: 0, u1: 639 });
+    }
+
+    /// Camera 1.4 m above the floor looking horizontally along base +x (cam z -> base x, cam x -> base -y,
+    /// cam y -> base -z).
+    fn level_prior(half_width: f64) -> ObstaclePrior {
+        let m = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+        let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
+        ObstaclePrior {
+            half_width,
+            window_deg: 5.0,
+            t_base_cam: Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.4), r),
+            depth_min: 0.5,
+            depth_max: 5.5,
+        }
+    }
+
+    /// A 5 m wall, the floor in front of it (depth 1.4 fy / (v - cy) below the horizon), and a body at depth
+    /// `body_z` over columns 300..=339 from base height `body_top` m down to the floor.
+    fn scene(body_z: f32, body_top: f64) -> Vec<f32> {
+        let c = cam();
+        let mut d = vec![0.0f32; c.width * c.height];
+        for v in 0..c.height {
+            let below = v as f64 - c.cy;
+            let floor = if below > 0.0 { 1.4 * c.fy / below } else { f64::INFINITY };
+            let top_v = c.cy + c.fy * (1.4 - body_top) / body_z as f64;
+            for u in 0..c.width {
+                let mut z = floor.min(5.0);
+                if (300..=339).contains(&u) && v as f64 >= top_v && (body_z as f64) < floor {
+                    z = body_z as f64;
+                }
+                d[v * c.width + u] = z as f32;
+            }
+        }
+        d
+    }
+
+    #[test]
+    fn obstacle_spans_fx_r_over_d() {
+        let c = cam();
+        // 0.5 m either side at 2 m, centred: 319.5 -/+ 318 * 0.5 / 2 = 240 .. 399.
+        assert_eq!(obstacle_band(319.5, 0.5, 2.0, &c), Some(Band { u0: 240, u1: 399 }));
+        // The manipulator's half-diagonal 0.746 m at 1 m: 319.5 -/+ 237.23 = 82.27 .. 556.73.
+        assert_eq!(obstacle_band(319.5, 0.746, 1.0, &c), Some(Band { u0: 82, u1: 557 }));
+        // Centred beyond the right border, the body still reaches in: 700 - 159 = 541.
+        assert_eq!(obstacle_band(700.0, 0.5, 1.0, &c), Some(Band { u0: 541, u1: 639 }));
+        // Too far out to reach the image: 319.5 - 800 + 31.8 < 0.
+        assert_eq!(obstacle_band(-480.5, 0.2, 2.0, &c), None);
+    }
+
+    #[test]
+    fn obstacle_depth_is_the_near_body_not_the_background_or_floor() {
+        let c = cam();
+        let prior = level_prior(0.5);
+        let window = Band { u0: 280, u1: 359 };
+        // A tall body at 1.2 m covering half the window in front of the 5 m wall (the window's median).
+        let near = scene(1.2, 3.0);
+        let z = obstacle_depth(&near, &c, window, &prior).unwrap();
+        assert!((z - 1.2).abs() < 1e-6, "{z}");
+        // A 1.6 m tall body at 3 m: the floor in front of it (1.86 - 3 m, a fifth of the window's pixels) is
+        // nearer, but lies on the floor plane.
+        let far = scene(3.0, 1.6);
+        let z = obstacle_depth(&far, &c, window, &prior).unwrap();
+        assert!((z - 3.0).abs() < 1e-6, "{z}");
+        // Without the floor test the floor would win: the same scene seen as if the floor were 2 m lower.
+        let mut sunk = prior;
+        sunk.t_base_cam.translation.vector.z = 3.4;
+        let z = obstacle_depth(&far, &c, window, &sunk).unwrap();
+        assert!(z < 2.9, "{z}");
+        // No valid depth, or a window out of the image: no estimate.
+        assert_eq!(obstacle_depth(&vec![0.0; 640 * 480], &c, window, &prior), None);
+        assert_eq!(obstacle_depth(&near, &c, Band { u0: 700, u1: 720 }, &prior), None);
+    }
+
+    #[test]
+    fn peaks_widen_to_the_obstacle() {
+        let t = Isometry3::from_parts(Translation3::identity(), r_cam_mic());
+        let c = cam();
+        // Straight ahead, body at 1.2 m with 0.5 m half-width: 319.5 -/+ 318 * 0.5 / 1.2 = 187 .. 452.
+        let near = scene(1.2, 3.0);
+        assert_eq!(obstacle_to_band(0.0, 3.0, &near, &c, &t, &level_prior(0.5)), Some(Band { u0: 187, u1: 452 }));
+        // No depth: no obstacle band (the SSL region alone is kept); zero size: the prior is off.
+        assert_eq!(obstacle_to_band(0.0, 3.0, &vec![0.0; 640 * 480], &c, &t, &level_prior(0.5)), None);
+        assert_eq!(obstacle_to_band(0.0, 3.0, &near, &c, &t, &level_prior(0.0)), None);
+        // Behind the camera there is no column to search.
+        assert_eq!(obstacle_to_band(180.0, 3.0, &near, &c, &t, &level_prior(0.5)), None);
     }
 }

@@ -1,7 +1,8 @@
 //! Audio-visual fusion: where the dynamic obstacles are in the image, and the masked odometry replay.
 //!
 //! - [`azimuth`]: SSL obstacle regions (azimuth intervals in the mic frame) to vertical image bands, through
-//!   the camera intrinsics and `T_cam_mic`, as the paper does; directions out of view mark the border.
+//!   the camera intrinsics and `T_cam_mic`, as the paper does; directions out of view mark the border. Each
+//!   band is widened to the obstacle-size prior: a body of a given half-width at the depth measured there.
 //! - [`peers`]: peer robots' body boxes, posed in the world, projected into the image (clipped at the near
 //!   plane): the prior that needs no sound.
 //! - [`mask`]: the union of both, dilated by a margin; depth is invalidated under it and no features are
@@ -17,7 +18,7 @@ pub mod mask;
 pub mod peers;
 pub mod replay;
 
-pub use azimuth::{Band, Column, azimuth_to_column, region_to_band};
+pub use azimuth::{Band, Column, ObstaclePrior, azimuth_to_column, obstacle_to_band, region_to_band};
 pub use mask::Mask;
 pub use peers::{PeerBox, project_box};
 pub use export::{KeyframeExporter, hello_from_calibration};

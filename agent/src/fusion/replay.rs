@@ -4,7 +4,9 @@
 //! it) and handed over through a short queue. For each frame:
 //! 1. SSL, when the mode uses it, is fed the audio up to the frame's timestamp (audio and images share a
 //!    clock: `audio.txt` holds the time of the first sample), and the newest peaks with their obstacle
-//!    regions become vertical bands;
+//!    regions become vertical bands, each widened to cover a body of the obstacle-size prior (the largest
+//!    peer footprint of the fleet, else `masks.obstacle_half_width`) at the depth of the nearest surface
+//!    near the peak's column;
 //! 2. peers, when the mode uses them, are the other robots of the scenario's `fleet.toml` (the sibling
 //!    folders), posed from their ground truth at the frame's time, and projected as boxes from this
 //!    robot's own ground-truth camera pose: offline, ground truth stands in for the server's fleet state;
@@ -30,7 +32,7 @@ use image::GrayImage;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use super::azimuth::region_to_band;
+use super::azimuth::{ObstaclePrior, obstacle_to_band, region_to_band};
 use super::export::KeyframeExporter;
 use super::mask::Mask;
 use super::peers::{PeerBox, project_box};
@@ -98,11 +100,17 @@ pub struct MaskConfig {
     /// Nearest distance assumed for a sound source, metres: the band's depth is the frame's median depth,
     /// but not less than this.
     pub min_source_distance: f64,
+    /// Horizontal half-width (metres) of the largest body expected behind an SSL peak: each peak's band is
+    /// widened to cover such a body at the depth measured near the peak's column. 0 turns the widening off.
+    pub obstacle_half_width: f64,
+    /// Take the half-width from the scenario's `fleet.toml` next to the dataset when there is one: the
+    /// largest footprint half-diagonal of the other robots (`obstacle_half_width` is then unused).
+    pub obstacle_size_from_fleet: bool,
 }
 
 impl Default for MaskConfig {
     fn default() -> Self {
-        Self { margin_px: 10, border_px: 4, min_source_distance: 1.0 }
+        Self { margin_px: 10, border_px: 4, min_source_distance: 1.0, obstacle_half_width: 0.75, obstacle_size_from_fleet: true }
     }
 }
 
@@ -123,6 +131,12 @@ impl VoConfig {
             return Err(ReplayError::Config {
                 path: path.into(),
                 message: "masks.min_source_distance must be positive and masks.border_px at least 1".into(),
+            });
+        }
+        if !(cfg.masks.obstacle_half_width >= 0.0 && cfg.masks.obstacle_half_width.is_finite()) {
+            return Err(ReplayError::Config {
+                path: path.into(),
+                message: "masks.obstacle_half_width must be a finite number of metres, at least 0".into(),
             });
         }
         Ok(cfg)
@@ -219,6 +233,8 @@ pub struct ReplayResult {
     /// Time spent building masks (SSL included), seconds.
     pub mask_seconds: f64,
     pub wall_seconds: f64,
+    /// Half-width of the SSL obstacle-size prior used, metres (0 when SSL is off or the prior is).
+    pub obstacle_half_width: f64,
 }
 
 impl ReplayResult {
@@ -280,6 +296,13 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
         SslOpenError::Missing(m) => mode_err(m),
         SslOpenError::Ssl(e) => ReplayError::Ssl(e),
     })?) } else { None };
+    let obstacle = ObstaclePrior {
+        half_width: if mode.uses_ssl() { obstacle_half_width(dir, dataset.robot_id(), &cfg.masks)? } else { 0.0 },
+        window_deg: 360.0 / opts.ssl.directions as f64,
+        t_base_cam: cal.robot.t_base_cam.to_isometry(),
+        depth_min: cal.depth.min,
+        depth_max: cal.depth.max,
+    };
     let offline_peers = mode.uses_peers() && !opts.live_peers;
     let peers = if offline_peers { peer_tracks(dir, &dataset)? } else { Vec::new() };
     if offline_peers && !dataset.has_ground_truth() {
@@ -331,6 +354,9 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                         for p in peaks {
                             let b = region_to_band(p.left_deg, p.azimuth_deg, p.right_deg, depth, &cam, &t_cam_mic, cfg.masks.border_px);
                             mask.fill_columns(b.u0, b.u1);
+                            if let Some(o) = obstacle_to_band(p.azimuth_deg, depth, &frame.depth.data, &cam, &t_cam_mic, &obstacle) {
+                                mask.fill_columns(o.u0, o.u1);
+                            }
                         }
                     }
                 }
@@ -403,6 +429,7 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
         track_seconds: track_s,
         mask_seconds: mask_s,
         wall_seconds: wall.elapsed().as_secs_f64(),
+        obstacle_half_width: obstacle.half_width,
     })
 }
 
@@ -443,6 +470,33 @@ fn source_depth(depth: &[f32], min: f64) -> f64 {
     let mid = v.len() / 2;
     let m = *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1 as f64;
     m.max(min)
+}
+
+/// Half-width of the obstacle-size prior: with `obstacle_size_from_fleet` and a `fleet.toml` in the
+/// dataset's parent folder that lists this robot, the largest horizontal half-diagonal of the other robots'
+/// footprints (the widest a peer can appear from any side); otherwise the configured value.
+fn obstacle_half_width(dir: &Path, own_id: &str, masks: &MaskConfig) -> Result<f64, ReplayError> {
+    if !masks.obstacle_size_from_fleet {
+        return Ok(masks.obstacle_half_width);
+    }
+    let Some(file) = dir.canonicalize().ok().and_then(|d| d.parent().map(|p| p.join(af_common::dataset::FLEET_FILE))) else {
+        return Ok(masks.obstacle_half_width);
+    };
+    if !file.is_file() {
+        return Ok(masks.obstacle_half_width);
+    }
+    let fleet: af_common::config::FleetConfig =
+        af_common::config::load(&file).map_err(|e| ReplayError::Config { path: file.clone(), message: e.to_string() })?;
+    if !fleet.robots.iter().any(|r| r.id == own_id) {
+        return Ok(masks.obstacle_half_width);
+    }
+    let widest = fleet
+        .robots
+        .iter()
+        .filter(|r| r.id != own_id)
+        .map(|r| 0.5 * r.footprint.size[0].hypot(r.footprint.size[1]))
+        .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))));
+    Ok(widest.unwrap_or(masks.obstacle_half_width))
 }
 
 /// Pose of a trajectory at time `t`: interpolated between the bracketing samples if they are at most
@@ -583,6 +637,32 @@ mod tests {
         assert!((pose_at(&t, 0.05, 0.1).unwrap().translation.x - 0.5).abs() < 1e-12);
         assert_eq!(pose_at(&t, 0.5, 0.1), None);
         assert_eq!(pose_at(&t, 0.95, 0.1).map(|q| q.translation.x), Some(2.0));
+    }
+
+    #[test]
+    fn obstacle_size_comes_from_the_other_robots_of_the_fleet() {
+        let root = std::env::temp_dir().join(format!("af-agent-obstacle-size-{}", std::process::id()));
+        for r in ["big", "small", "alone"] {
+            std::fs::create_dir_all(root.join(r)).unwrap();
+        }
+        let fleet = "name = \"f\"\n\
+            [[robot]]\nid = \"big\"\ntype = \"manipulator\"\nfootprint = { size = [1.15, 0.95, 1.6] }\n\
+            [[robot]]\nid = \"small\"\ntype = \"spark\"\nfootprint = { size = [0.5, 0.42, 0.5] }\n";
+        std::fs::write(root.join("fleet.toml"), fleet).unwrap();
+        let cfg = MaskConfig::default();
+        // Each sees the other: half the diagonal, 0.5 hypot(0.5, 0.42) = 0.32650 and 0.5 hypot(1.15, 0.95) = 0.74582.
+        let big = obstacle_half_width(&root.join("big"), "big", &cfg).unwrap();
+        assert!((big - 0.326_497).abs() < 1e-5, "{big}");
+        let small = obstacle_half_width(&root.join("small"), "small", &cfg).unwrap();
+        assert!((small - 0.745_822).abs() < 1e-5, "{small}");
+        // A robot the fleet does not list, or the fleet ignored: the configured value.
+        assert_eq!(obstacle_half_width(&root.join("alone"), "alone", &cfg).unwrap(), cfg.obstacle_half_width);
+        let own = MaskConfig { obstacle_size_from_fleet: false, obstacle_half_width: 0.4, ..cfg.clone() };
+        assert_eq!(obstacle_half_width(&root.join("big"), "big", &own).unwrap(), 0.4);
+        // A broken fleet file is an error, not a silent default.
+        std::fs::write(root.join("fleet.toml"), "name = \"f\"\n[[robot]]\nid = \"big\"\n").unwrap();
+        assert!(obstacle_half_width(&root.join("big"), "big", &cfg).is_err());
+        std::fs::remove_dir_all(&root).unwrap();
     }
 
     #[test]
