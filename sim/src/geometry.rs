@@ -76,24 +76,74 @@ pub struct LocalHit {
 /// Intersects a ray (origin `o`, unit direction `d`, local frame) with a shape, nearest hit beyond `t_min`.
 #[inline(always)]
 pub fn intersect(shape: &Shape, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<LocalHit> {
+    distance(shape, o, d, t_min).map(|(t, face)| surface(shape, o, d, t, face))
+}
+
+/// The first half of [`intersect`]: the distance along the ray and the face slot of the nearest hit. The
+/// renderer tests several shapes per ray and needs the normal and surface coordinates only of the nearest.
+#[inline(always)]
+pub fn distance(shape: &Shape, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<(f64, usize)> {
     match *shape {
         Shape::Box { half } => {
             if misses_sphere(o, d, half[0] * half[0] + half[1] * half[1] + half[2] * half[2]) {
                 None
             } else {
-                intersect_box(half, o, d, t_min)
+                box_distance(half, o, d, t_min)
             }
         }
         Shape::Cylinder { radius, half_height } => {
             if misses_sphere(o, d, radius * radius + half_height * half_height) {
                 None
             } else {
-                intersect_cylinder(radius, half_height, o, d, t_min)
+                cylinder_distance(radius, half_height, o, d, t_min)
             }
         }
-        Shape::Sphere { radius } => intersect_sphere(radius, o, d, t_min),
-        Shape::Room { size } => intersect_room(size, o, d),
+        Shape::Sphere { radius } => sphere_distance(radius, o, d, t_min),
+        Shape::Room { size } => room_distance(size, o, d),
     }
+}
+
+/// The second half of [`intersect`]: the hit at distance `t` on face slot `face`, as `distance` found them.
+#[inline(always)]
+pub fn surface(shape: &Shape, o: &Vector3<f64>, d: &Vector3<f64>, t: f64, face: usize) -> LocalHit {
+    let p = o + d * t;
+    let axis = face / 2;
+    let (normal, uv) = match *shape {
+        Shape::Box { half } => {
+            let mut normal = Vector3::zeros();
+            normal[axis] = if face % 2 == 1 { 1.0 } else { -1.0 };
+            let uv = match axis {
+                0 => [p.y + half[1], p.z + half[2]],
+                1 => [p.x + half[0], p.z + half[2]],
+                _ => [p.x + half[0], p.y + half[1]],
+            };
+            (normal, uv)
+        }
+        Shape::Room { .. } => {
+            let mut normal = Vector3::zeros();
+            normal[axis] = if face % 2 == 1 { -1.0 } else { 1.0 };
+            let uv = match axis {
+                0 => [p.y, p.z],
+                1 => [p.x, p.z],
+                _ => [p.x, p.y],
+            };
+            (normal, uv)
+        }
+        Shape::Cylinder { radius: r, half_height: hh } => {
+            if face == 0 {
+                let ang = p.y.atan2(p.x);
+                (Vector3::new(p.x / r, p.y / r, 0.0), [(ang + std::f64::consts::PI) * r, p.z + hh])
+            } else {
+                (Vector3::new(0.0, 0.0, if face == 5 { 1.0 } else { -1.0 }), [p.x + r, p.y + r])
+            }
+        }
+        Shape::Sphere { radius: r } => {
+            let lon = p.y.atan2(p.x);
+            let lat = (p.z / r).clamp(-1.0, 1.0).asin();
+            (p / r, [(lon + std::f64::consts::PI) * r, (lat + std::f64::consts::FRAC_PI_2) * r])
+        }
+    };
+    LocalHit { t, normal, uv, face }
 }
 
 /// Whether the ray certainly misses the sphere of squared radius `r2` around the local origin, which bounds the
@@ -107,40 +157,41 @@ fn misses_sphere(o: &Vector3<f64>, d: &Vector3<f64>, r2: f64) -> bool {
 }
 
 #[inline]
-fn intersect_box(half: [f64; 3], o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<LocalHit> {
-    // Branch-free slabs: a zero direction component gives infinite slab bounds of the right signs.
+fn box_distance(half: [f64; 3], o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<(f64, usize)> {
+    // Slabs: a zero direction component gives infinite slab bounds of the right signs. Plain comparisons
+    // rather than f64::min and max, whose NaN rules cost several instructions each; a NaN bound (a ray
+    // exactly on a face plane) never wins a comparison, and a NaN t_far makes the ray miss below.
     let mut near = [0.0; 3];
     let mut t_far = f64::INFINITY;
     for k in 0..3 {
         let inv = 1.0 / d[k];
         let a = (-half[k] - o[k]) * inv;
         let b = (half[k] - o[k]) * inv;
-        near[k] = a.min(b);
-        t_far = t_far.min(a.max(b));
+        let (lo, hi) = if a < b { (a, b) } else { (b, a) };
+        near[k] = lo;
+        if !(hi >= t_far) {
+            t_far = hi;
+        }
     }
-    let t_near = near[0].max(near[1]).max(near[2]);
+    let mut axis = 0;
+    let mut t_near = near[0];
+    for (k, &n) in near.iter().enumerate().skip(1) {
+        if n > t_near {
+            t_near = n;
+            axis = k;
+        }
+    }
     // Rays starting inside a solid see nothing of it (bodies never contain cameras except their own).
-    // NaN slab bounds (a ray exactly on a face plane) also miss.
-    if !matches!(t_near.partial_cmp(&t_far), Some(std::cmp::Ordering::Less | std::cmp::Ordering::Equal)) || t_near < t_min {
+    if !(t_near <= t_far) || t_near < t_min {
         return None;
     }
-    let axis = if t_near == near[0] { 0 } else if t_near == near[1] { 1 } else { 2 };
-    let p = o + d * t_near;
-    let sign = if d[axis] > 0.0 { -1.0 } else { 1.0 };
-    let mut normal = Vector3::zeros();
-    normal[axis] = sign;
-    let face = 2 * axis + usize::from(sign > 0.0);
-    let uv = match axis {
-        0 => [p.y + half[1], p.z + half[2]],
-        1 => [p.x + half[0], p.z + half[2]],
-        _ => [p.x + half[0], p.y + half[1]],
-    };
-    Some(LocalHit { t: t_near, normal, uv, face })
+    // The face looking against the ray: the negative one for a ray going along +axis.
+    Some((t_near, 2 * axis + usize::from(!(d[axis] > 0.0))))
 }
 
 #[inline]
-fn intersect_cylinder(r: f64, hh: f64, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<LocalHit> {
-    let mut best: Option<LocalHit> = None;
+fn cylinder_distance(r: f64, hh: f64, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<(f64, usize)> {
+    let mut best: Option<(f64, usize)> = None;
     let a = d.x * d.x + d.y * d.y;
     if a > 1e-12 {
         let b = o.x * d.x + o.y * d.y;
@@ -148,23 +199,18 @@ fn intersect_cylinder(r: f64, hh: f64, o: &Vector3<f64>, d: &Vector3<f64>, t_min
         let disc = b * b - a * c;
         if disc >= 0.0 && c > 0.0 {
             let t = (-b - disc.sqrt()) / a;
-            if t >= t_min {
-                let p = o + d * t;
-                if p.z.abs() <= hh {
-                    let normal = Vector3::new(p.x / r, p.y / r, 0.0);
-                    let ang = p.y.atan2(p.x);
-                    best = Some(LocalHit { t, normal, uv: [(ang + std::f64::consts::PI) * r, p.z + hh], face: 0 });
-                }
+            if t >= t_min && (o.z + d.z * t).abs() <= hh {
+                best = Some((t, 0));
             }
         }
     }
     if d.z.abs() > 1e-12 {
         let (zc, face, nz) = if d.z < 0.0 { (hh, 5, 1.0) } else { (-hh, 4, -1.0) };
         let t = (zc - o.z) / d.z;
-        if t >= t_min && best.is_none_or(|h| t < h.t) {
+        if t >= t_min && best.is_none_or(|(tb, _)| t < tb) {
             let p = o + d * t;
             if p.x * p.x + p.y * p.y <= r * r && (o.z - zc) * nz > 0.0 {
-                best = Some(LocalHit { t, normal: Vector3::new(0.0, 0.0, nz), uv: [p.x + r, p.y + r], face });
+                best = Some((t, face));
             }
         }
     }
@@ -172,7 +218,7 @@ fn intersect_cylinder(r: f64, hh: f64, o: &Vector3<f64>, d: &Vector3<f64>, t_min
 }
 
 #[inline]
-fn intersect_sphere(r: f64, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<LocalHit> {
+fn sphere_distance(r: f64, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> Option<(f64, usize)> {
     let b = o.dot(d);
     let c = o.norm_squared() - r * r;
     let disc = b * b - c;
@@ -180,45 +226,33 @@ fn intersect_sphere(r: f64, o: &Vector3<f64>, d: &Vector3<f64>, t_min: f64) -> O
         return None;
     }
     let t = -b - disc.sqrt();
-    if t < t_min {
-        return None;
-    }
-    let p = o + d * t;
-    let normal = p / r;
-    let lon = p.y.atan2(p.x);
-    let lat = (p.z / r).clamp(-1.0, 1.0).asin();
-    Some(LocalHit { t, normal, uv: [(lon + std::f64::consts::PI) * r, (lat + std::f64::consts::FRAC_PI_2) * r], face: 0 })
+    (t >= t_min).then_some((t, 0))
 }
 
 #[inline]
-fn intersect_room(size: [f64; 3], o: &Vector3<f64>, d: &Vector3<f64>) -> Option<LocalHit> {
+fn room_distance(size: [f64; 3], o: &Vector3<f64>, d: &Vector3<f64>) -> Option<(f64, usize)> {
     let mut t_exit = f64::INFINITY;
-    let mut axis = 0;
-    let mut positive = false;
+    let mut face = 0;
     for k in 0..3 {
         if d[k].abs() < 1e-12 {
             continue;
         }
-        let (t, pos) = if d[k] > 0.0 { ((size[k] - o[k]) / d[k], true) } else { (-o[k] / d[k], false) };
+        let f = 2 * k + usize::from(d[k] > 0.0);
+        let t = room_exit(size, o, d, f);
         if t < t_exit {
             t_exit = t;
-            axis = k;
-            positive = pos;
+            face = f;
         }
     }
-    if !t_exit.is_finite() || t_exit <= 0.0 {
-        return None;
-    }
-    let p = o + d * t_exit;
-    let mut normal = Vector3::zeros();
-    normal[axis] = if positive { -1.0 } else { 1.0 };
-    let face = 2 * axis + usize::from(positive);
-    let uv = match axis {
-        0 => [p.y, p.z],
-        1 => [p.x, p.z],
-        _ => [p.x, p.y],
-    };
-    Some(LocalHit { t: t_exit, normal, uv, face })
+    (t_exit.is_finite() && t_exit > 0.0).then_some((t_exit, face))
+}
+
+/// Distance along a ray from inside the room to the plane of room face `face` (the wall it leaves through
+/// when that face is known).
+#[inline]
+pub fn room_exit(size: [f64; 3], o: &Vector3<f64>, d: &Vector3<f64>, face: usize) -> f64 {
+    let k = face / 2;
+    if face % 2 == 1 { (size[k] - o[k]) / d[k] } else { -o[k] / d[k] }
 }
 
 impl Primitive {

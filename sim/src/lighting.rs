@@ -52,6 +52,9 @@ pub fn variation(u: f64, v: f64, face: usize, seed: u64) -> f64 {
 #[derive(Debug, Clone)]
 pub struct LightMap {
     n: [usize; 2],
+    /// The last node's coordinates, `n - 1`, and the last cell's, `n - 2`.
+    last: [f64; 2],
+    last_cell: [i64; 2],
     inv_step: [f64; 2],
     data: Vec<f32>,
 }
@@ -59,13 +62,16 @@ pub struct LightMap {
 impl LightMap {
     #[inline]
     pub fn sample(&self, u: f64, v: f64) -> f32 {
-        let x = (u * self.inv_step[0]).clamp(0.0, (self.n[0] - 1) as f64);
-        let y = (v * self.inv_step[1]).clamp(0.0, (self.n[1] - 1) as f64);
-        let (x0, y0) = ((x as usize).min(self.n[0] - 2), (y as usize).min(self.n[1] - 2));
+        let x = (u * self.inv_step[0]).max(0.0).min(self.last[0]);
+        let y = (v * self.inv_step[1]).max(0.0).min(self.last[1]);
+        // Cell indices in i64: x and y are on the grid already, and the signed conversions to and from f64 are
+        // single instructions where the unsigned ones are sequences.
+        let (x0, y0) = ((x as i64).min(self.last_cell[0]), (y as i64).min(self.last_cell[1]));
         let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-        let at = |i: usize, j: usize| self.data[j * self.n[0] + i];
-        let top = at(x0, y0) + (at(x0 + 1, y0) - at(x0, y0)) * fx;
-        let bot = at(x0, y0 + 1) + (at(x0 + 1, y0 + 1) - at(x0, y0 + 1)) * fx;
+        let i = y0 as usize * self.n[0] + x0 as usize;
+        let (top, bottom) = (&self.data[i..i + 2], &self.data[i + self.n[0]..i + self.n[0] + 2]);
+        let top = top[0] + (top[1] - top[0]) * fx;
+        let bot = bottom[0] + (bottom[1] - bottom[0]) * fx;
         top + (bot - top) * fy
     }
 }
@@ -160,7 +166,13 @@ pub fn bake(prim: &Primitive, lighting: &Lighting) -> [Option<LightMap>; FACES] 
                 data.push(g as f32);
             }
         }
-        Some(LightMap { n, inv_step: [1.0 / step[0], 1.0 / step[1]], data })
+        Some(LightMap {
+            n,
+            last: [(n[0] - 1) as f64, (n[1] - 1) as f64],
+            last_cell: [n[0] as i64 - 2, n[1] as i64 - 2],
+            inv_step: [1.0 / step[0], 1.0 / step[1]],
+            data,
+        })
     })
 }
 

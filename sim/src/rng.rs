@@ -66,21 +66,20 @@ const TABLE_BITS: u32 = 12;
 /// Standard normal quantiles at the centres of 2^12 equal-probability cells. Image and depth noise need
 /// millions of samples per frame; a lookup in a table that stays in the L1 cache is an order of magnitude
 /// cheaper than Box-Muller, and the distribution is exact up to the cell width (tails end at about 3.5 sigma).
-fn normal_table() -> &'static [f32] {
-    static TABLE: OnceLock<Vec<f32>> = OnceLock::new();
+fn normal_table() -> &'static [f32; 1 << TABLE_BITS] {
+    static TABLE: OnceLock<[f32; 1 << TABLE_BITS]> = OnceLock::new();
     TABLE.get_or_init(|| {
         let n = 1usize << TABLE_BITS;
-        (0..n).map(|i| inverse_normal_cdf((i as f64 + 0.5) / n as f64) as f32).collect()
+        std::array::from_fn(|i| inverse_normal_cdf((i as f64 + 0.5) / n as f64) as f32)
     })
 }
 
-/// Draws standard normal samples cheaply from a quantile table, and 16-bit uniforms, both from 16-bit slices
-/// of the generator's 64-bit outputs (image noise needs several numbers per pixel; this keeps it to two bytes
-/// each).
+/// Standard normal samples from a quantile table, and 16-bit uniforms, each made of a 16-bit slice of random
+/// bits (image noise needs several numbers per pixel; this keeps it to two bytes each). The renderer fills a
+/// row's random bytes from its stream at once and maps consecutive slices.
 pub struct FastNormal {
-    table: &'static [f32],
-    bits: u64,
-    left: u32,
+    /// A fixed-size table: indices of TABLE_BITS bits need no bounds checks.
+    table: &'static [f32; 1 << TABLE_BITS],
 }
 
 impl Default for FastNormal {
@@ -91,31 +90,19 @@ impl Default for FastNormal {
 
 impl FastNormal {
     pub fn new() -> Self {
-        Self { table: normal_table(), bits: 0, left: 0 }
+        Self { table: normal_table() }
     }
 
+    /// The standard normal sample (quantised to 2^12 equal-probability cells) of the 16-bit slice `bits`.
     #[inline]
-    fn next16(&mut self, rng: &mut impl Rng) -> u16 {
-        if self.left == 0 {
-            self.bits = rng.next_u64();
-            self.left = 4;
-        }
-        let v = self.bits as u16;
-        self.bits >>= 16;
-        self.left -= 1;
-        v
+    pub fn normal_of(&self, bits: u16) -> f32 {
+        self.table[(bits >> (16 - TABLE_BITS)) as usize]
     }
 
-    /// A standard normal sample (quantised to 2^12 equal-probability cells).
+    /// The uniform sample in [0, 1) of the 16-bit slice `bits`.
     #[inline]
-    pub fn sample(&mut self, rng: &mut impl Rng) -> f32 {
-        self.table[(self.next16(rng) >> (16 - TABLE_BITS)) as usize]
-    }
-
-    /// A uniform sample in [0, 1) with 16-bit resolution.
-    #[inline]
-    pub fn uniform16(&mut self, rng: &mut impl Rng) -> f64 {
-        (self.next16(rng) as f64 + 0.5) * (1.0 / 65536.0)
+    pub fn uniform_of(bits: u16) -> f64 {
+        (bits as f64 + 0.5) * (1.0 / 65536.0)
     }
 }
 
@@ -188,12 +175,13 @@ mod tests {
 
     #[test]
     fn fast_normal_has_unit_moments() {
-        let mut rng = stream(1, Purpose::SensorNoise, 0, 0);
-        let mut g = FastNormal::new();
-        let n = 200_000;
+        let mut bytes = vec![0u8; 400_000];
+        stream(1, Purpose::SensorNoise, 0, 0).fill_bytes(&mut bytes);
+        let g = FastNormal::new();
+        let n = bytes.len() / 2;
         let (mut s1, mut s2, mut s4) = (0.0, 0.0, 0.0);
-        for _ in 0..n {
-            let x = g.sample(&mut rng) as f64;
+        for b in bytes.chunks_exact(2) {
+            let x = g.normal_of(u16::from_le_bytes([b[0], b[1]])) as f64;
             s1 += x;
             s2 += x * x;
             s4 += x * x * x * x;

@@ -15,12 +15,13 @@ use crate::scenario::{MaterialConfig, Pattern};
 use crate::{SimError, floor_i64};
 
 /// One level of a mip chain, RGB stored as 8-bit with a padding byte for aligned fetches, in 4 x 4 blocks
-/// of 64 bytes (one cache line) so that a bilinear lookup mostly touches a single line.
+/// of 64 bytes (one cache line) so that a bilinear lookup mostly touches a single line. Levels smaller than
+/// a block fill one block, so that every level has the same addressing.
 #[derive(Debug, Clone)]
 struct Level {
     size: usize,
-    /// Texels per metre along u and v.
-    inv_texel: [f64; 2],
+    /// 1/256 texels per metre along u and v (the bilinear lookup's fixed-point unit).
+    scale: [f64; 2],
     data: Vec<[u8; 4]>,
 }
 
@@ -28,6 +29,8 @@ struct Level {
 #[derive(Debug, Clone)]
 pub struct Texture {
     levels: Vec<Level>,
+    /// The coarsest level's index, as the largest level of detail.
+    max_lod: f64,
     /// Texels of level 0 per metre along the denser direction.
     inv_texel: f64,
     /// Whether u, v repeat (patterns) or clamp to the edge (posters and images on a single face).
@@ -37,22 +40,31 @@ pub struct Texture {
 impl Level {
     fn new(size: usize, inv_texel: [f64; 2], texels: &[[f32; 3]]) -> Self {
         let q = |v: f32| (v.clamp(0.0, 1.0) * 255.0 + 0.5) as u8;
-        let mut data = vec![[0u8; 4]; size * size];
+        let mut data = vec![[0u8; 4]; (size * size).max(16)];
         for y in 0..size {
             for x in 0..size {
                 let c = texels[y * size + x];
                 data[Self::index(size, x, y)] = [q(c[0]), q(c[1]), q(c[2]), 0];
             }
         }
-        Self { size, inv_texel, data }
+        Self { size, scale: [inv_texel[0] * 256.0, inv_texel[1] * 256.0], data }
     }
 
     #[inline]
     fn index(size: usize, x: usize, y: usize) -> usize {
-        if size < 4 {
-            return y * size + x;
-        }
-        (((y >> 2) * (size >> 2) + (x >> 2)) << 4) + ((y & 3) << 2) + (x & 3)
+        Self::column(x) + Self::row(size, y)
+    }
+
+    /// The two separable parts of `index`: a bilinear lookup needs two columns and two rows, not four
+    /// full indices.
+    #[inline]
+    fn column(x: usize) -> usize {
+        ((x >> 2) << 4) + (x & 3)
+    }
+
+    #[inline]
+    fn row(size: usize, y: usize) -> usize {
+        (((y >> 2) * (size >> 2)) << 4) + ((y & 3) << 2)
     }
 }
 
@@ -85,37 +97,53 @@ impl Texture {
             cur = next;
             n = m;
         }
-        Self { levels, inv_texel: size as f64 / extent[0].min(extent[1]), wrap }
+        Self { max_lod: (levels.len() - 1) as f64, levels, inv_texel: size as f64 / extent[0].min(extent[1]), wrap }
     }
 
     /// Colour in [0, 1] at (u, v) metres for a pixel whose footprint on the surface is `footprint` metres.
     #[inline]
     pub fn sample(&self, u: f64, v: f64, footprint: f64) -> [f32; 3] {
-        let lod = rough_log2((footprint * self.inv_texel).max(1e-9)).clamp(0.0, (self.levels.len() - 1) as f64);
-        // Blend two levels only in the middle 40 % between them ("brilinear" filtering): nearly the look of
-        // trilinear filtering, with one bilinear lookup for most pixels.
-        let l0 = lod as usize;
-        let f = (((lod - l0 as f64) - 0.3) * 2.5).clamp(0.0, 1.0) as f32;
-        if f <= 0.0 || l0 + 1 >= self.levels.len() {
-            return self.bilinear(l0, u, v);
-        }
-        if f >= 1.0 {
-            return self.bilinear(l0 + 1, u, v);
-        }
-        let a = self.bilinear(l0, u, v);
-        let b = self.bilinear(l0 + 1, u, v);
-        [a[0] + (b[0] - a[0]) * f, a[1] + (b[1] - a[1]) * f, a[2] + (b[2] - a[2]) * f]
+        let (level, blend) = self.level_of(footprint);
+        self.sample_level(u, v, level, blend)
     }
 
+    /// The mip level for a footprint of `footprint` metres, and the weight of the next coarser level.
     #[inline]
-    fn bilinear(&self, level: usize, u: f64, v: f64) -> [f32; 3] {
+    pub fn level_of(&self, footprint: f64) -> (usize, f32) {
+        let lod = rough_log2((footprint * self.inv_texel).max(1e-9)).max(0.0).min(self.max_lod);
+        // Blend two levels only in the middle 40 % between them ("brilinear" filtering): nearly the look of
+        // trilinear filtering, with one bilinear lookup for most pixels.
+        // Through i64: lod is clamped to the levels, and the signed conversion is a single instruction.
+        let l0 = lod as i64 as usize;
+        (l0, (((lod - l0 as f64) - 0.3) * 2.5).clamp(0.0, 1.0) as f32)
+    }
+
+    /// Colour at (u, v) metres from mip level `l0` blended with weight `f` with the next coarser level, as
+    /// `level_of` chose them. Renderers compute the levels of many pixels first, so that this lookup does not
+    /// wait for the level's long chain of arithmetic.
+    #[inline]
+    pub fn sample_level(&self, u: f64, v: f64, l0: usize, f: f32) -> [f32; 3] {
+        let c = if f <= 0.0 || l0 + 1 >= self.levels.len() {
+            self.bilinear(l0, u, v)
+        } else if f >= 1.0 {
+            self.bilinear(l0 + 1, u, v)
+        } else {
+            let (a, b) = (self.bilinear(l0, u, v), self.bilinear(l0 + 1, u, v));
+            std::array::from_fn(|k| a[k] + (b[k] - a[k]) * f)
+        };
+        [c[0], c[1], c[2]]
+    }
+
+    /// RGB and the (zero) padding byte, so that the arithmetic runs on whole SIMD registers.
+    #[inline]
+    fn bilinear(&self, level: usize, u: f64, v: f64) -> [f32; 4] {
         let lv = &self.levels[level];
         let n = lv.size;
-        let x = u * lv.inv_texel[0] - 0.5;
-        let y = v * lv.inv_texel[1] - 0.5;
-        let (xi, yi) = (floor_i64(x), floor_i64(y));
-        // 8-bit fixed-point weights: the blend stays in integers and converts once per channel.
-        let (fx, fy) = (((x - xi as f64) * 256.0) as u32, ((y - yi as f64) * 256.0) as u32);
+        // Texel coordinates relative to texel centres in 1/256 texel: the texel and the 8-bit fixed-point weight
+        // come from one floor each. Scaling by 256 is exact, so this is (u * texels per metre - 0.5) * 256.
+        let x = floor_i64(u * lv.scale[0] - 128.0);
+        let y = floor_i64(v * lv.scale[1] - 128.0);
+        let (xi, yi, fx, fy) = (x >> 8, y >> 8, (x & 255) as u32, (y & 255) as u32);
         let (x0, x1, y0, y1) = if self.wrap {
             let m = n as i64 - 1;
             ((xi & m) as usize, ((xi + 1) & m) as usize, (yi & m) as usize, ((yi + 1) & m) as usize)
@@ -123,15 +151,18 @@ impl Texture {
             let c = |i: i64| i.clamp(0, n as i64 - 1) as usize;
             (c(xi), c(xi + 1), c(yi), c(yi + 1))
         };
-        let at = |x: usize, y: usize| lv.data[Level::index(n, x, y)];
-        let (t00, t10, t01, t11) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
-        let (w00, w10, w01, w11) = ((256 - fx) * (256 - fy), fx * (256 - fy), (256 - fx) * fy, fx * fy);
-        let mut out = [0f32; 3];
-        for k in 0..3 {
-            let v = t00[k] as u32 * w00 + t10[k] as u32 * w10 + t01[k] as u32 * w01 + t11[k] as u32 * w11;
-            out[k] = v as f32 * (1.0 / (255.0 * 65536.0));
-        }
-        out
+        let (c0, c1, r0, r1) = (Level::column(x0), Level::column(x1), Level::row(n, y0), Level::row(n, y1));
+        let (t00, t10, t01, t11) = (lv.data[c0 + r0], lv.data[c1 + r0], lv.data[c0 + r1], lv.data[c1 + r1]);
+        // Rows first, then columns, in f32 over all four bytes so the blend is one SIMD sequence: every
+        // product and sum is an integer below 2^24, so this is exact, the same as summing the four texels
+        // times their 16-bit weights in integers.
+        let (wx1, wy1) = (fx as f32, fy as f32);
+        let (wx0, wy0) = (256.0 - wx1, 256.0 - wy1);
+        std::array::from_fn(|k| {
+            let top = t00[k] as f32 * wx0 + t10[k] as f32 * wx1;
+            let bottom = t01[k] as f32 * wx0 + t11[k] as f32 * wx1;
+            (top * wy0 + bottom * wy1) * (1.0 / (255.0 * 65536.0))
+        })
     }
 
     /// Mean colour of the whole texture (its coarsest level).
