@@ -64,6 +64,28 @@ impl<const D: usize> Linearization<D> {
     pub fn jac_j(&self) -> SMatrix<f64, D, D> {
         self.jac_e
     }
+
+    /// The edge's gradient blocks for a weighted `omega_e = w Omega e`: `J_j^T omega_e = b` and
+    /// `Ad^T b` (`J_i^T omega_e` is its negative).
+    pub(crate) fn gradient_blocks(
+        &self,
+        omega_e: &SVector<f64, D>,
+    ) -> (SVector<f64, D>, SVector<f64, D>) {
+        let b = self.jac_e.transpose() * omega_e;
+        (b, self.adjoint.transpose() * b)
+    }
+
+    /// The edge's Hessian blocks for the weighted information `omega_h`: `M = J_E^T omega_h J_E` (`H_jj`),
+    /// `N = Ad^T M` (`H_ij = -N`) and `N Ad` (`H_ii`).
+    pub(crate) fn hessian_blocks(
+        &self,
+        omega_h: &SMatrix<f64, D, D>,
+    ) -> (SMatrix<f64, D, D>, SMatrix<f64, D, D>, SMatrix<f64, D, D>) {
+        let m = self.jac_e.transpose() * (omega_h * self.jac_e);
+        let n = self.adjoint.transpose() * m;
+        let h_ii = n * self.adjoint;
+        (m, n, h_ii)
+    }
 }
 
 /// Coefficients `c` and `c'(theta) / theta` of `J^-1 = I -/+ phi^ / 2 + c phi^ phi^` (SO(3) left/right

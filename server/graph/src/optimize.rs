@@ -4,7 +4,7 @@ use std::time::{Duration, Instant};
 
 use crate::GraphError;
 use crate::graph::PoseGraph;
-use crate::lie::{ErrorModel, GraphPose};
+use crate::lie::{ErrorModel, GraphPose, Linearization};
 use crate::solver::LinearSystem;
 use nalgebra::{SMatrix, SVector};
 
@@ -293,22 +293,16 @@ impl<const D: usize> Optimizer<D> {
         let mut initial_cost = 0.0;
         for (k, edge) in graph.edges().iter().enumerate() {
             let (i, j) = graph.ends[k];
-            let lin = P::linearize(model, &graph.z_inv[k], &graph.poses[i], &graph.poses[j]);
-            let omega_e = edge.information * lin.error;
-            let s = lin.error.dot(&omega_e);
-            initial_cost += 0.5 * weights.map_or(1.0, |w| w[k]) * edge.kernel.cost(s);
-            let w = edge_weight(edge.kernel.weight(s), weights, k);
-            let b = lin.jac_e.transpose() * (omega_e * w);
+            let (lin, omega_e, omega_h, s) = linearize_weighted(graph, k, model, weights);
+            initial_cost += 0.5 * weight(k) * edge.kernel.cost(s);
+            let (b, adt_b) = lin.gradient_blocks(&omega_e);
             add_g(j, &b, 1.0, &mut g_ext);
-            add_g(i, &(lin.adjoint.transpose() * b), -1.0, &mut g_ext);
+            add_g(i, &adt_b, -1.0, &mut g_ext);
             if k < e_old {
                 continue;
             }
-            let mj = lin.jac_e.transpose()
-                * ((edge.information * w.max(HESSIAN_WEIGHT_FLOOR)) * lin.jac_e);
-            let ni_ = lin.adjoint.transpose() * mj;
-            let hii = ni_ * lin.adjoint;
-            let hij = -ni_;
+            let (mj, n_ij, hii) = lin.hessian_blocks(&omega_h);
+            let hij = -n_ij;
             let (bi, bj) = (block_of.get(&i).copied(), block_of.get(&j).copied());
             let mut put = |a: usize, b: usize, blk: &SMatrix<f64, D, D>| {
                 let mut v = h_ext.fixed_view_mut::<D, D>(a * D, b * D);
@@ -628,18 +622,31 @@ fn assemble<P: GraphPose<D>, const D: usize>(
     weights: Option<&[f64]>,
 ) {
     system.clear();
-    for (k, edge) in graph.edges().iter().enumerate() {
+    for k in 0..graph.num_edges() {
         if !system.is_active(k) {
             continue;
         }
-        let (i, j) = graph.ends[k];
-        let lin = P::linearize(model, &graph.z_inv[k], &graph.poses[i], &graph.poses[j]);
-        let omega_e = edge.information * lin.error;
-        let s = lin.error.dot(&omega_e);
-        let w = edge_weight(edge.kernel.weight(s), weights, k);
-        let w_h = w.max(HESSIAN_WEIGHT_FLOOR);
-        system.add_edge(k, &lin, &(omega_e * w), &(edge.information * w_h));
+        let (lin, omega_e, omega_h, _) = linearize_weighted(graph, k, model, weights);
+        system.add_edge(k, &lin, &omega_e, &omega_h);
     }
+}
+
+/// Edge `k` linearised at the graph's poses with its kernel and external weight `w`: the linearisation,
+/// `w Omega e`, the Hessian's information `max(w, floor) Omega`, and the squared error `e^T Omega e`.
+fn linearize_weighted<P: GraphPose<D>, const D: usize>(
+    graph: &PoseGraph<P, D>,
+    k: usize,
+    model: ErrorModel,
+    weights: Option<&[f64]>,
+) -> (Linearization<D>, SVector<f64, D>, SMatrix<f64, D, D>, f64) {
+    let edge = &graph.edges()[k];
+    let (i, j) = graph.ends[k];
+    let lin = P::linearize(model, &graph.z_inv[k], &graph.poses[i], &graph.poses[j]);
+    let omega_e = edge.information * lin.error;
+    let s = lin.error.dot(&omega_e);
+    let w = edge_weight(edge.kernel.weight(s), weights, k);
+    let omega_h = edge.information * w.max(HESSIAN_WEIGHT_FLOOR);
+    (lin, omega_e * w, omega_h, s)
 }
 
 #[cfg(test)]

@@ -361,19 +361,15 @@ impl<const D: usize> LinearSystem<D> {
         omega_h: &SMatrix<f64, D, D>,
     ) {
         let slot = self.edge_slots[edge];
-        let jt = lin.jac_e.transpose();
-        let adt = lin.adjoint.transpose();
-        // M = J_E^T Omega J_E is H_jj; N = Ad^T M gives H_ii = N Ad and H_ij = -N.
-        let m = jt * (omega_h * lin.jac_e);
-        let n = adt * m;
-        let b = jt * omega_e;
+        let (b, adt_b) = lin.gradient_blocks(omega_e);
+        let (m, n, h_ii) = lin.hessian_blocks(omega_h);
         if slot.var_j != NONE {
             self.add_gradient(slot.var_j, &b, 1.0);
             self.add_diagonal(slot.var_j, &m);
         }
         if slot.var_i != NONE {
-            self.add_gradient(slot.var_i, &(adt * b), -1.0);
-            self.add_diagonal(slot.var_i, &(n * lin.adjoint));
+            self.add_gradient(slot.var_i, &adt_b, -1.0);
+            self.add_diagonal(slot.var_i, &h_ii);
         }
         if slot.off_pos != NONE {
             // Stored block: rows of the higher-ordered variable, columns of the lower one.
