@@ -92,6 +92,24 @@ fn add_pose(g: &mut PoseGraph3, w: &mut Walk, i: usize) {
     }
 }
 
+/// The graph of the walk's first `count` poses.
+fn first_poses(w: &mut Walk, count: usize) -> PoseGraph3 {
+    let mut g = PoseGraph3::new();
+    for i in 0..count {
+        add_pose(&mut g, w, i);
+    }
+    g
+}
+
+/// The graph at its optimum, by a batch Levenberg-Marquardt solve from scratch.
+fn batch_optimum(g: &PoseGraph3) -> (PoseGraph3, f64) {
+    let mut batch = g.clone();
+    let r = Optimizer::new(OptimizerOptions::default())
+        .optimize(&mut batch)
+        .unwrap();
+    (batch, r.final_cost)
+}
+
 fn max_pose_difference(a: &PoseGraph3, b: &PoseGraph3) -> f64 {
     a.poses()
         .iter()
@@ -122,10 +140,7 @@ fn extending(max_extension: usize, max_iterations: usize) -> OptimizerOptions {
 #[test]
 fn extended_step_is_the_exact_gauss_newton_step_when_the_factor_is_exact() {
     let mut w = walk(70, 1);
-    let mut g = PoseGraph3::new();
-    for i in 0..55 {
-        add_pose(&mut g, &mut w, i);
-    }
+    let mut g = first_poses(&mut w, 55);
     let mut opt = Optimizer::new(OptimizerOptions {
         max_extension: 64,
         ..gauss_newton_once()
@@ -179,15 +194,11 @@ fn repeated_extended_steps_reach_the_batch_optimum() {
     for _ in 0..40 {
         opt.optimize(&mut g).unwrap();
     }
-    let mut batch = g.clone();
-    let rb = Optimizer::new(OptimizerOptions::default())
-        .optimize(&mut batch)
-        .unwrap();
+    let (batch, batch_cost) = batch_optimum(&g);
     let cost = Optimizer::new(OptimizerOptions::default()).cost(&g, None);
     assert!(
-        (cost - rb.final_cost).abs() <= 1e-6 * rb.final_cost,
-        "incremental {cost} vs batch {}",
-        rb.final_cost
+        (cost - batch_cost).abs() <= 1e-6 * batch_cost,
+        "incremental {cost} vs batch {batch_cost}"
     );
     assert!(max_pose_difference(&g, &batch) < 1e-4);
     // Most calls with loops ran on the held factor; the extension limit forced a factorisation.
@@ -201,10 +212,7 @@ fn repeated_extended_steps_reach_the_batch_optimum() {
 #[test]
 fn falls_back_to_a_factorisation_when_the_extension_cannot_apply() {
     let mut w = walk(50, 3);
-    let mut g = PoseGraph3::new();
-    for i in 0..45 {
-        add_pose(&mut g, &mut w, i);
-    }
+    let mut g = first_poses(&mut w, 45);
     let mut opt = Optimizer::new(extending(64, 1));
     // No factor held yet.
     let r = opt.optimize(&mut g).unwrap();
@@ -227,10 +235,7 @@ fn falls_back_to_a_factorisation_when_the_extension_cannot_apply() {
 #[test]
 fn gnc_over_the_new_edges_runs_on_the_held_factor_and_rejects_a_false_loop() {
     let mut w = walk(70, 4);
-    let mut g = PoseGraph3::new();
-    for i in 0..55 {
-        add_pose(&mut g, &mut w, i);
-    }
+    let mut g = first_poses(&mut w, 55);
     // Judged loops are held as known inliers (as the mapper holds them): GNC judges the new edges only.
     for k in 0..g.num_edges() {
         g.set_edge_known_inlier(k, true);
@@ -262,10 +267,7 @@ fn gnc_over_the_new_edges_runs_on_the_held_factor_and_rejects_a_false_loop() {
         r.iterations
     );
     // The result is the optimum without the false loop.
-    let mut batch = clean.clone();
-    Optimizer::new(OptimizerOptions::default())
-        .optimize(&mut batch)
-        .unwrap();
+    let (batch, _) = batch_optimum(&clean);
     let diff = max_pose_difference(&g, &batch);
     assert!(
         diff < 1e-3,
