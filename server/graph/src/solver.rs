@@ -584,15 +584,14 @@ impl<const D: usize> LinearSystem<D> {
             }
         }
         let mut supernodes = Vec::with_capacity(path.len());
+        // Packed rows of supernode i start at offsets[i] / D.
         let mut offsets = Vec::with_capacity(path.len());
-        let mut row_base = Vec::with_capacity(path.len());
         let mut row_of: HashMap<usize, usize> = HashMap::new();
         let (mut total, mut rows) = (0, 0);
         for &s in &path {
             let (b, e) = (sym.supernode_begin()[s], sym.supernode_end()[s]);
             supernodes.push((s, b, e - b));
             offsets.push(total);
-            row_base.push(rows);
             for (k, r) in (b..e).enumerate() {
                 row_of.insert(r, rows + k);
             }
@@ -618,7 +617,7 @@ impl<const D: usize> LinearSystem<D> {
                     GraphError::LinearSolver("supernodal path is not closed".into())
                 })?);
             }
-            let base = row_base[i];
+            let base = offsets[i] / D;
             for k in 0..w {
                 let col = &vals[k * nrows..(k + 1) * nrows];
                 let mut xk = [0.0; D];
@@ -648,7 +647,7 @@ impl<const D: usize> LinearSystem<D> {
         for (i, &(_, _, w)) in supernodes.iter().enumerate() {
             for k in 0..w {
                 for c in 0..D {
-                    values[offsets[i] + c * w + k] = x[(row_base[i] + k) * D + c];
+                    values[offsets[i] + c * w + k] = x[(offsets[i] / D + k) * D + c];
                 }
             }
         }
