@@ -204,7 +204,7 @@ pub fn obstacle_to_band(
     cam: &Pinhole,
     t_cam_mic: &Isometry3<f64>,
     prior: &ObstaclePrior,
-) -> Option<Band> {
+) -> Option<ObstacleBand> {
     if !(prior.half_width > 0.0) {
         return None;
     }
@@ -213,7 +213,19 @@ pub fn obstacle_to_band(
     let window = Band { u0: a.min(b).floor() as i64, u1: a.max(b).ceil() as i64 };
     let d = obstacle_depth(depth, cam, window, prior)?;
     let u = azimuth_to_u(peak_deg, d, cam, t_cam_mic)?;
-    obstacle_band(u, prior.half_width, d, cam)
+    let band = obstacle_band(u, prior.half_width, d, cam)?;
+    Some(ObstacleBand { band, depth: d, far: d + 2.0 * prior.half_width })
+}
+
+/// The columns an obstacle behind an SSL peak covers, and how deep it reaches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObstacleBand {
+    pub band: Band,
+    /// Depth of its nearest surface near the peak's column, metres.
+    pub depth: f64,
+    /// Camera depth its far side can reach: `depth` plus the body's largest extent (twice the prior's
+    /// half-width, a footprint's diagonal). Surfaces measured beyond it are background seen past the body.
+    pub far: f64,
 }
 
 #[cfg(test)]
@@ -371,7 +383,9 @@ mod tests {
         let c = cam();
         // Straight ahead, body at 1.2 m with 0.5 m half-width: 319.5 -/+ 318 * 0.5 / 1.2 = 187 .. 452.
         let near = scene(1.2, 3.0);
-        assert_eq!(obstacle_to_band(0.0, 3.0, &near, &c, &t, &level_prior(0.5)), Some(Band { u0: 187, u1: 452 }));
+        let o = obstacle_to_band(0.0, 3.0, &near, &c, &t, &level_prior(0.5)).unwrap();
+        assert_eq!(o.band, Band { u0: 187, u1: 452 });
+        assert!((o.depth - 1.2).abs() < 1e-6 && (o.far - 2.2).abs() < 1e-6, "{o:?}");
         // No depth: no obstacle band (the SSL region alone is kept); zero size: the prior is off.
         assert_eq!(obstacle_to_band(0.0, 3.0, &vec![0.0; 640 * 480], &c, &t, &level_prior(0.5)), None);
         assert_eq!(obstacle_to_band(0.0, 3.0, &near, &c, &t, &level_prior(0.0)), None);

@@ -70,6 +70,28 @@ impl Mask {
         }
     }
 
+    /// Masks the pixels of columns `u0..=u1` (clipped) that are not measured beyond `far` metres: nearer
+    /// surfaces and pixels without depth (an obstacle closer than the sensor's range has none). What lies
+    /// further is background seen past an obstacle and stays usable.
+    pub fn fill_columns_nearer(&mut self, u0: i64, u1: i64, depth: &DepthImage, far: f64) {
+        debug_assert_eq!(depth.data.len(), self.data.len());
+        let lo = u0.max(0);
+        let hi = u1.min(self.width as i64 - 1);
+        if lo > hi {
+            return;
+        }
+        let far = far as f32;
+        let (lo, hi) = (lo as usize, hi as usize);
+        for (row, zs) in self.data.chunks_exact_mut(self.width).zip(depth.data.chunks_exact(self.width)) {
+            for (m, &z) in row[lo..=hi].iter_mut().zip(&zs[lo..=hi]) {
+                // `!(z > 0)` also catches NaN: no usable depth.
+                if !(z > 0.0) || z <= far {
+                    *m = 1;
+                }
+            }
+        }
+    }
+
     /// Masks the pixels whose centres lie inside a convex polygon (vertices in either winding order, pixel
     /// coordinates, possibly far outside the image).
     pub fn fill_convex_polygon(&mut self, poly: &[Vector2<f64>]) {
@@ -221,6 +243,18 @@ mod tests {
         b.data[0] = 1;
         b.dilate(2);
         assert_eq!(b.count(), 9);
+    }
+
+    #[test]
+    fn depth_gated_columns_keep_the_background() {
+        let mut m = Mask::new(4, 3);
+        // Rows: an obstacle at 1 m, a wall at 4 m behind it, no depth.
+        let d = DepthImage::from_vec(4, 3, vec![1.0, 1.0, 1.0, 1.0, 4.0, 4.0, 2.5, 4.0, 0.0, 0.0, f32::NAN, 0.0]).unwrap();
+        m.fill_columns_nearer(1, 7, &d, 2.5);
+        let want = [0, 1, 1, 1, 0, 0, 1, 0, 0, 1, 1, 1];
+        assert_eq!(m.as_bytes(), &want);
+        m.fill_columns_nearer(-5, -1, &d, 9.0);
+        assert_eq!(m.as_bytes(), &want);
     }
 
     #[test]

@@ -6,7 +6,9 @@
 //!    clock: `audio.txt` holds the time of the first sample), and the newest peaks with their obstacle
 //!    regions become vertical bands, each widened to cover a body of the obstacle-size prior (the largest
 //!    peer footprint of the fleet, else `masks.obstacle_half_width`) at the depth of the nearest surface
-//!    near the peak's column;
+//!    near the peak's column; within a band only what is not measured beyond that body's far side is
+//!    masked (`masks.depth_gate`), so a close obstacle does not hide the background behind it; after each
+//!    tracked frame the localiser is told how far the array turned (`masks.ssl_follows_odometry`);
 //! 2. peers, when the mode uses them, are the other robots of the scenario's `fleet.toml` (the sibling
 //!    folders), posed from their ground truth at the frame's time, and projected as boxes from this
 //!    robot's own ground-truth camera pose: offline, ground truth stands in for the server's fleet state;
@@ -106,11 +108,25 @@ pub struct MaskConfig {
     /// Take the half-width from the scenario's `fleet.toml` next to the dataset when there is one: the
     /// largest footprint half-diagonal of the other robots (`obstacle_half_width` is then unused).
     pub obstacle_size_from_fleet: bool,
+    /// Inside an SSL band whose obstacle depth was measured, mask only what is not measured beyond the
+    /// obstacle's far side (its depth plus twice the half-width); false masks the band's full height.
+    pub depth_gate: bool,
+    /// Turn the SSL weights with the array as the odometry measures the robot turning, so that they stay
+    /// fixed to the room (af_ssl::Localizer::rotate_array); false leaves them in the array frame.
+    pub ssl_follows_odometry: bool,
 }
 
 impl Default for MaskConfig {
     fn default() -> Self {
-        Self { margin_px: 10, border_px: 4, min_source_distance: 1.0, obstacle_half_width: 0.75, obstacle_size_from_fleet: true }
+        Self {
+            margin_px: 10,
+            border_px: 4,
+            min_source_distance: 1.0,
+            obstacle_half_width: 0.75,
+            obstacle_size_from_fleet: true,
+            depth_gate: true,
+            ssl_follows_odometry: true,
+        }
     }
 }
 
@@ -353,9 +369,15 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                         let depth = source_depth(&frame.depth.data, cfg.masks.min_source_distance);
                         for p in peaks {
                             let b = region_to_band(p.left_deg, p.azimuth_deg, p.right_deg, depth, &cam, &t_cam_mic, cfg.masks.border_px);
-                            mask.fill_columns(b.u0, b.u1);
-                            if let Some(o) = obstacle_to_band(p.azimuth_deg, depth, &frame.depth.data, &cam, &t_cam_mic, &obstacle) {
-                                mask.fill_columns(o.u0, o.u1);
+                            match obstacle_to_band(p.azimuth_deg, depth, &frame.depth.data, &cam, &t_cam_mic, &obstacle) {
+                                Some(o) if cfg.masks.depth_gate => {
+                                    mask.fill_columns_nearer(b.u0.min(o.band.u0), b.u1.max(o.band.u1), &frame.depth, o.far);
+                                }
+                                Some(o) => {
+                                    mask.fill_columns(b.u0, b.u1);
+                                    mask.fill_columns(o.band.u0, o.band.u1);
+                                }
+                                None => mask.fill_columns(b.u0, b.u1),
                             }
                         }
                     }
@@ -401,6 +423,9 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
             mask_s += (t1 - t0).as_secs_f64();
             track_s += (t2 - t1).as_secs_f64();
             trajectory.push(frame.stamp, r.t_odom_cam)?;
+            if let Some(s) = ssl.as_mut().filter(|_| cfg.masks.ssl_follows_odometry) {
+                s.follow_odometry(&r);
+            }
             last_pose = (r.epoch, r.t_odom_cam);
             hooks.frame(&r)?;
             if let Some(kf) = r.keyframe.and_then(|id| tracker.map().keyframe(id)) {
@@ -569,6 +594,13 @@ impl From<SslError> for SslOpenError {
     }
 }
 
+/// Rotation (degrees, anticlockwise seen from above) about the microphone array's normal (its z axis) from pose
+/// `a` to pose `b`, both `T_odom_mic`.
+fn yaw_between_deg(a: &Isometry3<f64>, b: &Isometry3<f64>) -> f64 {
+    let d = (a.rotation.inverse() * b.rotation).to_rotation_matrix();
+    d[(1, 0)].atan2(d[(0, 0)]).to_degrees()
+}
+
 /// The robot's audio streamed through the localiser alongside the images.
 struct SslStream {
     localizer: Localizer,
@@ -578,6 +610,8 @@ struct SslStream {
     start: f64,
     peaks: Vec<Peak>,
     t_cam_mic: Isometry3<f64>,
+    /// Epoch and pose of the last frame the odometry measured, for the array's rotation since.
+    last_measured: Option<(u32, Isometry3<f64>)>,
 }
 
 impl SslStream {
@@ -588,7 +622,28 @@ impl SslStream {
         let geometry = af_ssl::ArrayGeometry::new(mics.positions_in_channel_order())?;
         let audio = af_ssl::Audio::read_wav(&track.path)?.resampled(ssl_cfg.sample_rate_hz)?;
         let localizer = Localizer::new(geometry, ssl_cfg.clone())?.with_start_time(track.start);
-        Ok(Self { localizer, audio, next: 0, start: track.start, peaks: Vec::new(), t_cam_mic })
+        Ok(Self {
+            localizer,
+            audio,
+            next: 0,
+            start: track.start,
+            peaks: Vec::new(),
+            t_cam_mic,
+            last_measured: None,
+        })
+    }
+
+    /// Tells the localiser how far the array turned (about its normal) between the last two frames the
+    /// odometry measured in the same epoch, so that its weights stay fixed to the room while the robot turns.
+    fn follow_odometry(&mut self, r: &FrameResult) {
+        if !r.state.is_tracked() {
+            return;
+        }
+        let t_odom_mic = r.t_odom_cam * self.t_cam_mic;
+        if let Some((_, prev)) = self.last_measured.filter(|(e, _)| *e == r.epoch) {
+            self.localizer.rotate_array(yaw_between_deg(&prev, &t_odom_mic));
+        }
+        self.last_measured = Some((r.epoch, t_odom_mic));
     }
 
     /// Feeds the audio up to time `t` and returns the newest peaks.
@@ -618,6 +673,22 @@ mod tests {
         assert_eq!(VoConfig::load(path).unwrap(), VoConfig::default());
         let bad = toml::from_str::<VoConfig>("[tracker]\nfast_treshold = 3\n");
         assert!(bad.unwrap_err().to_string().contains("fast_treshold"));
+    }
+
+    #[test]
+    fn array_yaw_is_anticlockwise_about_its_normal() {
+        use nalgebra::{Translation3, UnitQuaternion, Vector3};
+        // The Kinect's T_cam_mic: mic x forward (cam z), mic y left (cam -x), mic z up (cam -y).
+        let dev: af_common::config::DeviceConfig =
+            af_common::config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/azure_kinect.toml")).unwrap();
+        let t_cam_mic = dev.t_cam_mic.to_isometry();
+        let cam0 = Isometry3::from_parts(Translation3::new(1.0, 2.0, 0.5), UnitQuaternion::from_euler_angles(0.1, -0.4, 0.2));
+        // Turning left (anticlockwise seen from above) is a rotation about the camera's -y axis.
+        let left = UnitQuaternion::from_axis_angle(&-Vector3::y_axis(), 12f64.to_radians());
+        let cam1 = Isometry3::from_parts(cam0.translation, cam0.rotation * left);
+        let yaw = yaw_between_deg(&(cam0 * t_cam_mic), &(cam1 * t_cam_mic));
+        assert!((yaw - 12.0).abs() < 0.5, "{yaw}");
+        assert!((yaw_between_deg(&(cam1 * t_cam_mic), &(cam0 * t_cam_mic)) + yaw).abs() < 1e-9);
     }
 
     #[test]

@@ -24,6 +24,10 @@
 //!   itself.
 //! - With the reference constants (eta = 0.07, gamma = 0.1) the weights trail a moving source by about 0.6 s
 //!   (the features themselves by ~0.1 s); `step_size` and `entropy_weight` trade that latency for jitter.
+//! - On a robot the array itself turns, which the reference method cannot tell from sources moving:
+//!   [`Localizer::rotate_array`] takes the array's yaw (from the robot's odometry) and shifts the weights by it, so
+//!   a source standing in the room stays where it is in them (test `turning_array_told_its_rotation_keeps_the_talker`:
+//!   at 90 deg/s, mean error 7.4 deg told vs 36.4 deg not told).
 
 pub mod audio;
 pub mod bench;

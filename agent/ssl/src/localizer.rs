@@ -96,6 +96,9 @@ pub struct Localizer {
     frame: Frame,
     frames_done: u64,
     start_time_s: f64,
+    /// Array rotation reported by `rotate_array` not yet applied to the weights (less than half a direction
+    /// step), degrees.
+    pending_yaw_deg: f64,
 }
 
 impl Localizer {
@@ -134,6 +137,7 @@ impl Localizer {
             frame,
             frames_done: 0,
             start_time_s: 0.0,
+            pending_yaw_deg: 0.0,
             derived,
             geometry,
             cfg,
@@ -165,6 +169,25 @@ impl Localizer {
     /// Candidate azimuths in degrees, the index space of `Frame::weights`.
     pub fn azimuths_deg(&self) -> &[f64] {
         &self.azimuths
+    }
+
+    /// Tells the localiser that the array turned by `yaw_deg` (counter-clockwise about its normal, seen from
+    /// above; e.g. from the robot's odometry) since the last call. The weights are the method's memory of where
+    /// sources are, built up over many frames; while the robot turns they would smear over the directions it
+    /// turns through and a source would only show as a peak once the robot stopped. Shifting them keeps that
+    /// memory fixed to the room instead of the array. The shift is by whole direction steps (the rest is carried
+    /// to the next call), so no interpolation blurs the weights; the peaks follow with the next frame.
+    pub fn rotate_array(&mut self, yaw_deg: f64) {
+        if !yaw_deg.is_finite() {
+            return;
+        }
+        let step = 360.0 / self.cfg.directions as f64;
+        self.pending_yaw_deg += yaw_deg;
+        let steps = (self.pending_yaw_deg / step).round();
+        if steps != 0.0 {
+            self.mixture.shift(steps as i64);
+            self.pending_yaw_deg -= steps * step;
+        }
     }
 
     /// The SIMD path chosen at run time.

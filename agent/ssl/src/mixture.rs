@@ -120,6 +120,16 @@ impl Mixture {
         Complex64::new(self.mu_re[i], self.mu_im[i])
     }
 
+    /// Shifts the weights by `steps` candidate directions: the weight of direction `d + steps` moves to
+    /// `d` (circularly), what the array sees after turning by `steps` directions counter-clockwise.
+    pub fn shift(&mut self, steps: i64) {
+        let d = self.directions as i64;
+        let s = steps.rem_euclid(d) as usize;
+        if s != 0 {
+            self.weights.rotate_left(s);
+        }
+    }
+
     /// Skipped or warm-up frame: w <- (1 - rho) w + rho / D.
     pub fn relax(&mut self) {
         let (r, u) = (self.relaxation, 1.0 / self.directions as f64);
@@ -264,6 +274,20 @@ fn grad_generic<const FMA: bool>(a: &mut GradArgs<'_>) {
 
 #[cfg(test)]
 mod tests {
+    use super::*;
+
+    #[test]
+    fn shifting_moves_weights_to_lower_directions() {
+        let cfg = SslConfig { directions: 8, ..SslConfig::default() };
+        let g = ArrayGeometry::centre_and_ring(6, 0.04, 90.0).unwrap();
+        let mut m = Mixture::new(&cfg, &g);
+        m.weights = (0..8).map(|i| i as f64).collect();
+        m.shift(3);
+        assert_eq!(m.weights, vec![3.0, 4.0, 5.0, 6.0, 7.0, 0.0, 1.0, 2.0]);
+        m.shift(-3 - 16);
+        assert_eq!(m.weights, (0..8).map(|i| i as f64).collect::<Vec<_>>());
+    }
+
     use super::*;
 
     #[test]

@@ -287,3 +287,58 @@ fn image_source_room_has_the_requested_reverberation() {
     assert!((rt60 - 0.5).abs() < 0.12, "RT60 {rt60}");
     assert!(drr < 0.0, "DRR {drr} dB: the room is hardly reverberant");
 }
+
+/// A robot turning at 90 deg/s in front of a talker standing still: in the array frame the talker sweeps at
+/// -90 deg/s, three times faster than the source above, and the weights' memory (~0.6 s) would put the peak
+/// ~50 deg behind. Told the array's rotation once per camera frame (30 Hz, as the agent does from its
+/// odometry), the localiser keeps its weights fixed to the room and the peak stays on the talker.
+#[test]
+fn turning_array_told_its_rotation_keeps_the_talker() {
+    let g = kinect();
+    let (src, kind) = speech(3.5, 7);
+    let dry = delayed(&src, LEAD_S);
+    let (turn_from, rate) = (1.5, -90.0);
+    // Talker at 40 deg in the room; the array turns counter-clockwise from turn_from on, so the talker's
+    // azimuth in the array frame falls at 90 deg/s.
+    let yaw = |t: f64| -rate * (t - turn_from).clamp(0.0, 1.5);
+    let traj = |t: f64| 40.0 - yaw(t);
+    let mut x = moving_plane_wave(&g, traj, &dry, FS, C);
+    add_sensor_noise(&mut x, SENSOR, 43);
+    let run = |told: bool| {
+        let mut loc = af_ssl::Localizer::new(g.clone(), af_ssl::SslConfig::default()).unwrap();
+        let chunk = (FS / 30.0).round() as usize;
+        let mut out: Vec<(f64, Option<f64>)> = Vec::new();
+        let mut start = 0;
+        while start < x[0].len() {
+            let end = (start + chunk).min(x[0].len());
+            let ch: Vec<&[f64]> = x.iter().map(|c| &c[start..end]).collect();
+            loc.push_planar(&ch, |f| out.push((f.time_s, f.peaks().first().map(|p| p.azimuth_deg)))).unwrap();
+            if told {
+                loc.rotate_array(yaw(end as f64 / FS) - yaw(start as f64 / FS));
+            }
+            start = end;
+        }
+        out
+    };
+    let times: Vec<f64> = run(false).iter().map(|o| o.0).collect();
+    let active = active_mask(&dry, &times, 0);
+    // While turning (from 0.2 s after the turn starts to its end) and the talker talks.
+    let frames: Vec<usize> = (0..times.len()).filter(|&i| active[i] && times[i] >= turn_from + 0.2 && times[i] <= turn_from + 1.5).collect();
+    let stats = |out: &[(f64, Option<f64>)]| {
+        let e: Vec<f64> = frames.iter().filter_map(|&f| out[f].1.map(|a| angle_diff_deg(a, traj(times[f])))).collect();
+        let within = e.iter().filter(|&&x| x <= 10.0).count() as f64 / frames.len() as f64;
+        (mean(&e), within)
+    };
+    let (blind_err, blind_within) = stats(&run(false));
+    let (told_err, told_within) = stats(&run(true));
+    println!(
+        "turning 90 deg/s ({kind}), {} frames: not told mean err {blind_err:.1} deg, {:.0}% within 10 deg | told {told_err:.1} deg, {:.0}% within 10 deg",
+        frames.len(),
+        100.0 * blind_within,
+        100.0 * told_within
+    );
+    assert!(frames.len() > 80);
+    // What remains when told is the features' own lag (~0.1 s of PSD smoothing: ~9 deg at this rate).
+    assert!(told_within >= 0.65 && told_err <= 9.0, "told: {told_err:.1} deg, {:.0}% within 10 deg", 100.0 * told_within);
+    assert!(blind_err >= 20.0 && blind_within <= 0.2, "not told, the peak should trail the turn: {blind_err:.1} deg");
+}
