@@ -154,6 +154,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         ssl: load_ssl(args.ssl_config.as_deref())?,
         frames: None,
         live_peers: true,
+        score_masks: false,
     };
     let link = Link::start(config, hello_from_calibration(&cal, "dataset replay")).context("starting the fleet link")?;
     if let Some(last) = link.last_keyframe_id() {

@@ -50,6 +50,12 @@ pub struct VoArgs {
     /// Robot id in the keyframe log (default: the calibration's robot id).
     #[arg(long)]
     robot: Option<String>,
+    /// Score the masks against the simulator's dynamic-object masks (af-sim datasets): prints
+    /// `masks dynamic_frames=N recall=R missed=M excess=E` over the frames where moving bodies cover at least 5 %
+    /// of the image (R: mean fraction of their pixels masked, M: share of those frames with less than half
+    /// masked; E: mean fraction of every image masked where nothing moves).
+    #[arg(long)]
+    score_masks: bool,
 }
 
 /// Writes every keyframe to a keyframe log.
@@ -101,7 +107,7 @@ pub(crate) fn load_ssl(path: Option<&Path>) -> Result<af_ssl::SslConfig> {
 pub fn run(args: &VoArgs) -> Result<()> {
     let config = load_config(args.config.as_deref())?;
     let ssl = load_ssl(args.ssl_config.as_deref())?;
-    let opts = ReplayOptions { mode: args.mask, config, ssl, frames: args.frames, live_peers: false };
+    let opts = ReplayOptions { mode: args.mask, config, ssl, frames: args.frames, live_peers: false, score_masks: args.score_masks };
     let mut hooks = LogHooks(None);
     if let Some(path) = &args.log {
         let ds = Dataset::open_with(&args.dataset, &OpenOptions { frames: args.frames, ..OpenOptions::default() })?;
@@ -131,6 +137,9 @@ pub fn run(args: &VoArgs) -> Result<()> {
         w.flush()?;
     }
     println!("{}", r.summary());
+    if let Some(line) = r.mask_scores() {
+        println!("{line}");
+    }
     if !r.ground_truth.is_empty() {
         let e = ate(&r.ground_truth, &r.trajectory, &EvalOptions::default())?;
         println!(

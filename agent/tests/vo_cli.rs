@@ -112,6 +112,22 @@ fn oracle_masks_are_dilated_and_counted() {
     let m = field(&stdout(&o), "vo frames", "mask_mean");
     assert!((m - 60.0 / 640.0).abs() < 1e-4, "{m}");
     assert_eq!(field(&stdout(&o), "vo frames", "lost"), 0.0);
+    // Scored against themselves: every moving pixel masked, the margin (2 x 10 columns) in excess.
+    let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--mask", "oracle", "--score-masks"]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let text = stdout(&o);
+    assert_eq!(field(&text, "masks", "dynamic_frames"), 12.0, "{text}");
+    assert_eq!(field(&text, "masks", "recall"), 1.0);
+    assert_eq!(field(&text, "masks", "missed"), 0.0);
+    assert!((field(&text, "masks", "excess") - 20.0 / 640.0).abs() < 1e-4, "{text}");
+    // Unmasked, nothing is covered and nothing is in excess.
+    let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--score-masks"]);
+    let text = stdout(&o);
+    assert_eq!((field(&text, "masks", "recall"), field(&text, "masks", "missed"), field(&text, "masks", "excess")), (0.0, 1.0, 0.0));
+    // A dataset without the simulator's masks cannot be scored.
+    std::fs::remove_file(ds.join("masks.txt")).unwrap();
+    let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--score-masks"]);
+    assert!(!o.status.success() && stderr(&o).contains("scoring masks needs"), "{}", stderr(&o));
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -160,6 +160,23 @@ pub fn obstacle_band(u_center: f64, half_width: f64, depth: f64, cam: &Pinhole) 
     (u1 >= 0 && u0 <= w - 1).then(|| Band { u0: u0.max(0), u1: u1.min(w - 1) })
 }
 
+/// Height above the floor of camera-frame points: the base z of `t_base_cam * p`.
+struct FloorHeight {
+    row: Vector3<f64>,
+    z0: f64,
+}
+
+impl FloorHeight {
+    fn new(t_base_cam: &Isometry3<f64>) -> Self {
+        Self { row: t_base_cam.rotation.to_rotation_matrix().matrix().row(2).transpose(), z0: t_base_cam.translation.vector.z }
+    }
+
+    /// Whether pixel `(u, v)` at depth `z` (within the sensor range) is a point of a body standing on the floor.
+    fn is_body(&self, cam: &Pinhole, prior: &ObstaclePrior, u: usize, v: usize, z: f64) -> bool {
+        z >= prior.depth_min && z <= prior.depth_max && self.row.dot(&cam.backproject(u as f64, v as f64, z)) + self.z0 >= FLOOR_CLEARANCE
+    }
+}
+
 /// Depth (metres) of the nearest body in the columns of `window`: the [`NEAR_QUANTILE`] of the valid depths
 /// (within the sensor range) whose point lies at least [`FLOOR_CLEARANCE`] above the floor. Every second row
 /// and column is sampled (the body spans tens of pixels). `None` with fewer than [`MIN_DEPTH_SAMPLES`].
@@ -169,18 +186,12 @@ pub fn obstacle_depth(depth: &[f32], cam: &Pinhole, window: Band, prior: &Obstac
         return None;
     }
     let (u0, u1) = (window.u0.max(0) as usize, window.u1.min(w as i64 - 1) as usize);
-    let (rot, t) = (prior.t_base_cam.rotation.to_rotation_matrix(), prior.t_base_cam.translation.vector);
-    // Height above the floor of a camera-frame point: the base z of t_base_cam * p.
-    let r2 = rot.matrix().row(2).transpose();
+    let floor = FloorHeight::new(&prior.t_base_cam);
     let mut zs: Vec<f64> = Vec::new();
     for v in (0..h).step_by(2) {
         for u in (u0..=u1).step_by(2) {
             let z = depth[v * w + u] as f64;
-            if !(z >= prior.depth_min && z <= prior.depth_max) {
-                continue;
-            }
-            let p = cam.backproject(u as f64, v as f64, z);
-            if r2.dot(&p) + t.z >= FLOOR_CLEARANCE {
+            if floor.is_body(cam, prior, u, v, z) {
                 zs.push(z);
             }
         }
@@ -226,6 +237,90 @@ pub struct ObstacleBand {
     /// Camera depth its far side can reach: `depth` plus the body's largest extent (twice the prior's
     /// half-width, a footprint's diagonal). Surfaces measured beyond it are background seen past the body.
     pub far: f64,
+}
+
+/// Share of a column's rows a body must cover, above the floor and no deeper than its far side, for the
+/// column to be counted as the body's. A person or a robot within a few metres covers far more; a table leg
+/// or a thin pole less.
+pub const BODY_COLUMN_FRACTION: f64 = 0.1;
+/// Columns in a row that may fail the body test inside a body (depth dropouts at edges, a gap between an
+/// arm and the torso) before the body is taken to end.
+pub const BODY_GAP_COLUMNS: usize = 4;
+
+/// `band` widened over the neighbouring columns where the obstacle's body goes on: columns in which at least
+/// [`BODY_COLUMN_FRACTION`] of the rows hold a surface above the floor no deeper than `o.far`, followed outwards
+/// from either edge of `band` and at most `reach` metres (at the obstacle's depth) beyond it. An SSL peak
+/// trails a body crossing the view by a few degrees (the localiser smooths over about a tenth of a second):
+/// the band placed at the peak then covers only part of a close body, and what it leaves out carries features
+/// that move with the body, worse for the odometry than no mask at all. The depth image says where the body
+/// really is.
+pub fn grow_along_body(band: Band, o: &ObstacleBand, depth: &[f32], cam: &Pinhole, prior: &ObstaclePrior, reach: f64) -> Band {
+    let (w, h) = (cam.width, cam.height);
+    if depth.len() != w * h || !(reach > 0.0) || !(o.depth > 0.0) || band.u0 > band.u1 {
+        return band;
+    }
+    let is_body_column = body_columns(depth, cam, prior, o.far);
+    let reach_px = (cam.fx * reach / o.depth).ceil() as i64;
+    // Walks outwards from `edge` by `step`; the last body column within reach, or `edge`.
+    let follow = |edge: i64, step: i64| {
+        let (mut last, mut gap, mut u) = (edge, 0, edge + step);
+        while (u - edge).abs() <= reach_px && u >= 0 && u < w as i64 {
+            if is_body_column(u as usize) {
+                last = u;
+                gap = 0;
+            } else {
+                gap += 1;
+                if gap > BODY_GAP_COLUMNS {
+                    break;
+                }
+            }
+            u += step;
+        }
+        last
+    };
+    Band { u0: follow(band.u0.max(0), -1), u1: follow(band.u1.min(w as i64 - 1), 1) }
+}
+
+/// The body test of [`grow_along_body`] for a body whose far side is at depth `far`.
+fn body_columns<'a>(depth: &'a [f32], cam: &'a Pinhole, prior: &'a ObstaclePrior, far: f64) -> impl Fn(usize) -> bool + 'a {
+    let floor = FloorHeight::new(&prior.t_base_cam);
+    let (w, h) = (cam.width, cam.height);
+    let need = ((h / 2) as f64 * BODY_COLUMN_FRACTION).ceil() as usize;
+    move |u: usize| {
+        let mut n = 0;
+        for v in (0..h).step_by(2) {
+            let z = depth[v * w + u] as f64;
+            if z <= far && floor.is_body(cam, prior, u, v, z) {
+                n += 1;
+                if n >= need {
+                    return true;
+                }
+            }
+        }
+        false
+    }
+}
+
+/// The body an earlier frame's band `prev` covered, found again in a new depth image while its source is
+/// silent (a talker pausing between sentences): the nearest body in `prev`'s columns, if its depth moved by
+/// at most the prior's half-width, narrowed to the columns it still covers there and followed
+/// [`grow_along_body`] up to `reach` metres beyond them. `None` when no such body is left in those columns.
+pub fn refind_body(prev: &ObstacleBand, depth: &[f32], cam: &Pinhole, prior: &ObstaclePrior, reach: f64) -> Option<ObstacleBand> {
+    let (w, h) = (cam.width, cam.height);
+    if depth.len() != w * h || prev.band.u1 < 0 || prev.band.u0 > w as i64 - 1 {
+        return None;
+    }
+    let d = obstacle_depth(depth, cam, prev.band, prior)?;
+    if (d - prev.depth).abs() > prior.half_width {
+        return None;
+    }
+    let far = d + 2.0 * prior.half_width;
+    let is_body_column = body_columns(depth, cam, prior, far);
+    let (u0, u1) = (prev.band.u0.max(0), prev.band.u1.min(w as i64 - 1));
+    let first = (u0..=u1).find(|&u| is_body_column(u as usize))?;
+    let last = (first..=u1).rev().find(|&u| is_body_column(u as usize)).unwrap_or(first);
+    let o = ObstacleBand { band: Band { u0: first, u1: last }, depth: d, far };
+    Some(ObstacleBand { band: grow_along_body(o.band, &o, depth, cam, prior, reach), ..o })
 }
 
 #[cfg(test)]
@@ -391,5 +486,41 @@ mod tests {
         assert_eq!(obstacle_to_band(0.0, 3.0, &near, &c, &t, &level_prior(0.0)), None);
         // Behind the camera there is no column to search.
         assert_eq!(obstacle_to_band(180.0, 3.0, &near, &c, &t, &level_prior(0.5)), None);
+    }
+
+    #[test]
+    fn bands_follow_the_body_in_depth() {
+        let c = cam();
+        let prior = level_prior(0.2);
+        // The body at 1.2 m over columns 300..=339; a band that caught only a slice of it.
+        let near = scene(1.2, 3.0);
+        let o = ObstacleBand { band: Band { u0: 310, u1: 320 }, depth: 1.2, far: 1.6 };
+        assert_eq!(grow_along_body(o.band, &o, &near, &c, &prior, 0.5), Band { u0: 300, u1: 339 });
+        // No further than the reach: 318 * 0.02 / 1.2 = 5.3, so 6 columns either side.
+        assert_eq!(grow_along_body(o.band, &o, &near, &c, &prior, 0.02), Band { u0: 304, u1: 326 });
+        // A body too low to count (0.1 m of it above the floor clearance at 3 m: 6 of the 240 sampled rows).
+        let low = scene(3.0, 0.2);
+        let o = ObstacleBand { band: Band { u0: 310, u1: 320 }, depth: 3.0, far: 3.4 };
+        assert_eq!(grow_along_body(o.band, &o, &low, &c, &prior, 0.5), o.band);
+        // Reach 0 leaves the band alone.
+        assert_eq!(grow_along_body(o.band, &o, &near, &c, &prior, 0.0), o.band);
+    }
+
+    #[test]
+    fn silent_bodies_are_found_again_where_they_were() {
+        let c = cam();
+        let prior = level_prior(0.3);
+        // Last frame's band covered columns 280..=330; the body (300..=339 at 1.2 m) is still there.
+        let prev = ObstacleBand { band: Band { u0: 280, u1: 330 }, depth: 1.3, far: 1.9 };
+        let near = scene(1.2, 3.0);
+        let o = refind_body(&prev, &near, &c, &prior, 0.5).unwrap();
+        assert_eq!(o.band, Band { u0: 300, u1: 339 });
+        assert!((o.depth - 1.2).abs() < 1e-6 && (o.far - 1.8).abs() < 1e-6, "{o:?}");
+        // Gone from those columns (only the wall at 5 m, 3.7 m further than before): nothing to hold.
+        let prev_elsewhere = ObstacleBand { band: Band { u0: 100, u1: 150 }, ..prev };
+        assert_eq!(refind_body(&prev_elsewhere, &near, &c, &prior, 0.5), None);
+        // A body at a very different depth is another one.
+        let far_body = scene(3.0, 3.0);
+        assert_eq!(refind_body(&prev, &far_body, &c, &prior, 0.5), None);
     }
 }

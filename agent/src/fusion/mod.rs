@@ -18,7 +18,7 @@ pub mod mask;
 pub mod peers;
 pub mod replay;
 
-pub use azimuth::{Band, Column, ObstacleBand, ObstaclePrior, azimuth_to_column, obstacle_to_band, region_to_band};
+pub use azimuth::{Band, Column, ObstacleBand, ObstaclePrior, azimuth_to_column, grow_along_body, obstacle_to_band, refind_body, region_to_band};
 pub use mask::Mask;
 pub use peers::{PeerBox, project_box};
 pub use export::{KeyframeExporter, hello_from_calibration};

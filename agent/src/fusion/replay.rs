@@ -7,8 +7,11 @@
 //!    regions become vertical bands, each widened to cover a body of the obstacle-size prior (the largest
 //!    peer footprint of the fleet, else `masks.obstacle_half_width`) at the depth of the nearest surface
 //!    near the peak's column; within a band only what is not measured beyond that body's far side is
-//!    masked (`masks.depth_gate`), so a close obstacle does not hide the background behind it; after each
-//!    tracked frame the localiser is told how far the array turned (`masks.ssl_follows_odometry`);
+//!    masked (`masks.depth_gate`), so a close obstacle does not hide the background behind it; the band
+//!    then follows the body sideways in the depth image (`masks.body_reach`: the peak trails a moving
+//!    body), and a body stays masked for a while after its source falls silent, re-found each frame where
+//!    it was (`masks.body_hold_s`); after each tracked frame the localiser is told how far the array turned
+//!    (`masks.ssl_follows_odometry`);
 //! 2. peers, when the mode uses them, are the other robots of the scenario's `fleet.toml` (the sibling
 //!    folders), posed from their ground truth at the frame's time, and projected as boxes from this
 //!    robot's own ground-truth camera pose: offline, ground truth stands in for the server's fleet state;
@@ -34,7 +37,7 @@ use image::GrayImage;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use super::azimuth::{ObstaclePrior, obstacle_to_band, region_to_band};
+use super::azimuth::{Band, Column, ObstacleBand, azimuth_to_column, ObstaclePrior, grow_along_body, obstacle_to_band, refind_body, region_to_band};
 use super::export::KeyframeExporter;
 use super::mask::Mask;
 use super::peers::{PeerBox, project_box};
@@ -111,6 +114,15 @@ pub struct MaskConfig {
     /// Inside an SSL band whose obstacle depth was measured, mask only what is not measured beyond the
     /// obstacle's far side (its depth plus twice the half-width); false masks the band's full height.
     pub depth_gate: bool,
+    /// With the depth gate: follow the obstacle's body in the depth image up to this many metres beyond its
+    /// band on either side ([`grow_along_body`]); 0 keeps the band.
+    pub body_reach: f64,
+    /// With the depth gate: keep masking a body found behind an SSL peak for up to this many seconds after its
+    /// source falls silent, wherever the depth image still shows it ([`refind_body`]); 0 = only while heard.
+    pub body_hold_s: f64,
+    /// Bodies are followed and held only when nearer than this, metres: a far band's depth gate already
+    /// masks everything in front of the body, and widening it there takes static structure rather than body.
+    pub body_max_depth: f64,
     /// Turn the SSL weights with the array as the odometry measures the robot turning, so that they stay
     /// fixed to the room (af_ssl::Localizer::rotate_array); false leaves them in the array frame.
     pub ssl_follows_odometry: bool,
@@ -125,6 +137,9 @@ impl Default for MaskConfig {
             obstacle_half_width: 0.75,
             obstacle_size_from_fleet: true,
             depth_gate: true,
+            body_reach: 0.5,
+            body_hold_s: 1.0,
+            body_max_depth: 2.0,
             ssl_follows_odometry: true,
         }
     }
@@ -155,6 +170,12 @@ impl VoConfig {
                 message: "masks.obstacle_half_width must be a finite number of metres, at least 0".into(),
             });
         }
+        if !(cfg.masks.body_reach >= 0.0 && cfg.masks.body_reach.is_finite() && cfg.masks.body_hold_s >= 0.0 && cfg.masks.body_hold_s.is_finite() && cfg.masks.body_max_depth >= 0.0 && cfg.masks.body_max_depth.is_finite()) {
+            return Err(ReplayError::Config {
+                path: path.into(),
+                message: "masks.body_reach, masks.body_max_depth (metres) and masks.body_hold_s (seconds) must be finite and at least 0".into(),
+            });
+        }
         Ok(cfg)
     }
 }
@@ -171,6 +192,8 @@ pub struct ReplayOptions {
     /// Peers come from [`ReplayHooks::peers`] (the live fleet state) instead of the sibling robots'
     /// ground truth.
     pub live_peers: bool,
+    /// Score every frame's mask against the simulator's dynamic-object masks ([`MaskScore`]).
+    pub score_masks: bool,
 }
 
 /// What a replay reports to, and asks of, the agent around it. Offline (`af-agent vo`) nothing is needed;
@@ -234,7 +257,40 @@ pub struct FrameRecord {
     pub mask_fraction: f64,
     pub n_features: usize,
     pub n_inliers: usize,
+    /// With [`ReplayOptions::score_masks`].
+    pub mask_score: Option<MaskScore>,
 }
+
+/// How a frame's mask (after dilation, as the odometry used it) compares with the simulator's dynamic-object
+/// mask of the frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MaskScore {
+    /// Fraction of the image covered by dynamic bodies.
+    pub dynamic: f64,
+    /// Fraction of those pixels that were masked (1 when there are none).
+    pub recall: f64,
+    /// Fraction of the image masked where there is no dynamic body.
+    pub excess: f64,
+}
+
+impl MaskScore {
+    fn of(mask: &Mask, dynamic: &[u8]) -> Self {
+        let (mut dyn_px, mut hit, mut extra) = (0usize, 0usize, 0usize);
+        for (&m, &d) in mask.as_bytes().iter().zip(dynamic) {
+            match (m != 0, d != 0) {
+                (true, true) => hit += 1,
+                (true, false) => extra += 1,
+                _ => {}
+            }
+            dyn_px += (d != 0) as usize;
+        }
+        let n = dynamic.len().max(1) as f64;
+        Self { dynamic: dyn_px as f64 / n, recall: if dyn_px == 0 { 1.0 } else { hit as f64 / dyn_px as f64 }, excess: extra as f64 / n }
+    }
+}
+
+/// Frames where dynamic bodies cover at least this fraction of the image count in [`ReplayResult::mask_scores`].
+pub const SCORED_DYNAMIC_FRACTION: f64 = 0.05;
 
 #[derive(Debug, Clone)]
 pub struct ReplayResult {
@@ -271,6 +327,25 @@ impl ReplayResult {
     /// Tracking rate (feature extraction + tracking), frames per second.
     pub fn fps(&self) -> f64 {
         if self.track_seconds > 0.0 { self.frames.len() as f64 / self.track_seconds } else { 0.0 }
+    }
+
+    /// With [`ReplayOptions::score_masks`]: over the frames where dynamic bodies cover at least
+    /// [`SCORED_DYNAMIC_FRACTION`] of the image, their number, the mean recall and the fraction of them with
+    /// less than half of the bodies masked; and the mean excess over all frames.
+    pub fn mask_scores(&self) -> Option<String> {
+        let all: Vec<MaskScore> = self.frames.iter().filter_map(|f| f.mask_score).collect();
+        if all.is_empty() {
+            return None;
+        }
+        let seen: Vec<&MaskScore> = all.iter().filter(|s| s.dynamic >= SCORED_DYNAMIC_FRACTION).collect();
+        let n = seen.len().max(1) as f64;
+        Some(format!(
+            "masks dynamic_frames={} recall={:.3} missed={:.3} excess={:.4}",
+            seen.len(),
+            seen.iter().map(|s| s.recall).sum::<f64>() / n,
+            seen.iter().filter(|s| s.recall < 0.5).count() as f64 / n,
+            all.iter().map(|s| s.excess).sum::<f64>() / all.len() as f64
+        ))
     }
 
     /// `vo frames=N keyframes=K fps=F lost=L epochs=E mask_mean=M`.
@@ -327,6 +402,9 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
     if mode == MaskMode::Oracle && dataset.frames().iter().all(|f| f.mask_path.is_none()) {
         return Err(mode_err("--mask oracle needs the simulator's masks (masks.txt and masks/)".into()));
     }
+    if opts.score_masks && dataset.frames().iter().any(|f| f.mask_path.is_none()) {
+        return Err(mode_err("scoring masks needs the simulator's mask of every frame (masks.txt and masks/)".into()));
+    }
 
     let mut tracker = Tracker::new(cfg.tracker.clone(), cam, cal.depth.min, cal.depth.max)?;
     let mut trajectory = Trajectory::new();
@@ -335,8 +413,10 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
     let mut part = Mask::new(cam.width, cam.height);
     let (mut track_s, mut mask_s) = (0.0, 0.0);
     let wall = Instant::now();
-    let want_oracle = mode == MaskMode::Oracle;
+    let want_oracle = mode == MaskMode::Oracle || opts.score_masks;
     let mut exporter = KeyframeExporter::new();
+    // SSL obstacles of recent frames with when their source was last heard (`masks.body_hold_s`).
+    let mut held: Vec<(ObstacleBand, f64)> = Vec::new();
     let mut last_pose = (0u32, Isometry3::identity());
 
     let outcome: Result<(), ReplayError> = std::thread::scope(|scope| {
@@ -365,13 +445,23 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                 if let Some(s) = ssl.as_mut() {
                     let t_cam_mic = s.t_cam_mic;
                     let peaks = s.advance_to(frame.stamp)?;
+                    let mut bodies: Vec<(ObstacleBand, f64)> = Vec::new();
                     if !peaks.is_empty() {
                         let depth = source_depth(&frame.depth.data, cfg.masks.min_source_distance);
                         for p in peaks {
                             let b = region_to_band(p.left_deg, p.azimuth_deg, p.right_deg, depth, &cam, &t_cam_mic, cfg.masks.border_px);
                             match obstacle_to_band(p.azimuth_deg, depth, &frame.depth.data, &cam, &t_cam_mic, &obstacle) {
                                 Some(o) if cfg.masks.depth_gate => {
-                                    mask.fill_columns_nearer(b.u0.min(o.band.u0), b.u1.max(o.band.u1), &frame.depth, o.far);
+                                    let u = Band { u0: b.u0.min(o.band.u0), u1: b.u1.max(o.band.u1) };
+                                    // A source outside the view reaches in by the prior's half-width at most;
+                                    // what lies at the border is something else.
+                                    let inside = matches!(azimuth_to_column(p.azimuth_deg, o.depth, &cam, &t_cam_mic), Column::Inside(_));
+                                    let reach = if inside && o.depth <= cfg.masks.body_max_depth { cfg.masks.body_reach } else { 0.0 };
+                                    let g = grow_along_body(u, &o, &frame.depth.data, &cam, &obstacle, reach);
+                                    mask.fill_columns_nearer(g.u0, g.u1, &frame.depth, o.far);
+                                    if reach > 0.0 {
+                                        bodies.push((ObstacleBand { band: g, ..o }, frame.stamp));
+                                    }
                                 }
                                 Some(o) => {
                                     mask.fill_columns(b.u0, b.u1);
@@ -380,6 +470,21 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                                 None => mask.fill_columns(b.u0, b.u1),
                             }
                         }
+                    }
+                    if cfg.masks.depth_gate && cfg.masks.body_hold_s > 0.0 {
+                        // Bodies heard lately but silent now stay masked where the depth image still shows them.
+                        for (prev, heard) in std::mem::take(&mut held) {
+                            let overlaps = |o: &ObstacleBand| o.band.u0 <= prev.band.u1 && prev.band.u0 <= o.band.u1;
+                            if frame.stamp - heard > cfg.masks.body_hold_s || bodies.iter().any(|(o, _)| overlaps(o)) {
+                                continue;
+                            }
+                            let found = refind_body(&prev, &frame.depth.data, &cam, &obstacle, cfg.masks.body_reach);
+                            if let Some(o) = found.filter(|o| o.depth <= cfg.masks.body_max_depth) {
+                                mask.fill_columns_nearer(o.band.u0, o.band.u1, &frame.depth, o.far);
+                                bodies.push((o, heard));
+                            }
+                        }
+                        held = bodies;
                     }
                 }
                 if mode.uses_peers() && opts.live_peers {
@@ -408,7 +513,7 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                         }
                     }
                 }
-                if let Some(m) = &oracle {
+                if let Some(m) = oracle.as_ref().filter(|_| mode == MaskMode::Oracle) {
                     let om = Mask::from_bytes(cam.width, cam.height, m.as_raw()).ok_or_else(|| {
                         mode_err(format!("mask of frame {} is not {}x{}", frame.index, cam.width, cam.height))
                     })?;
@@ -417,6 +522,16 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                 mask.dilate(cfg.masks.margin_px);
                 mask.invalidate_depth(&mut frame.depth);
             }
+            let mask_score = match (&oracle, opts.score_masks) {
+                (Some(m), true) if m.as_raw().len() == cam.width * cam.height => {
+                    if !use_mask {
+                        mask.clear();
+                    }
+                    Some(MaskScore::of(&mask, m.as_raw()))
+                }
+                (Some(_), true) => return Err(mode_err(format!("mask of frame {} is not {}x{}", frame.index, cam.width, cam.height))),
+                _ => None,
+            };
             let t1 = Instant::now();
             let r = tracker.track(frame.index, frame.stamp, &gray, &frame.depth, use_mask.then(|| mask.as_bytes()))?;
             let t2 = Instant::now();
@@ -441,6 +556,7 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                 mask_fraction: if use_mask { mask.fraction() } else { 0.0 },
                 n_features: r.n_features,
                 n_inliers: r.n_inliers,
+                mask_score,
             });
         }
         Ok(())

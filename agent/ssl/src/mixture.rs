@@ -288,8 +288,6 @@ mod tests {
         assert_eq!(m.weights, (0..8).map(|i| i as f64).collect::<Vec<_>>());
     }
 
-    use super::*;
-
     #[test]
     fn fold_and_normalise() {
         let c = normalise_and_fold(Complex64::new(1.0, 0.0));
