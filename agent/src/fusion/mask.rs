@@ -163,6 +163,17 @@ impl Mask {
         }
     }
 
+    /// Unmasks the pixels whose measured depth lies beyond `far` (pixels without depth stay masked).
+    pub fn clear_beyond(&mut self, depth: &DepthImage, far: f64) {
+        debug_assert_eq!(depth.data.len(), self.data.len());
+        let far = far as f32;
+        for (m, &z) in self.data.iter_mut().zip(&depth.data) {
+            if z > far {
+                *m = 0;
+            }
+        }
+    }
+
     /// Invalidates (sets to 0) the depth of every masked pixel: a moving object must not enter the map
     /// through depth either.
     pub fn invalidate_depth(&self, depth: &mut DepthImage) {
@@ -255,6 +266,16 @@ mod tests {
         assert_eq!(m.as_bytes(), &want);
         m.fill_columns_nearer(-5, -1, &d, 9.0);
         assert_eq!(m.as_bytes(), &want);
+    }
+
+    #[test]
+    fn background_beyond_a_body_is_unmasked() {
+        let mut m = Mask::new(3, 2);
+        m.fill_columns(0, 1);
+        let d = DepthImage::from_vec(3, 2, vec![1.0, 3.0, 3.0, 0.0, f32::NAN, 1.0]).unwrap();
+        m.clear_beyond(&d, 2.0);
+        // The 3 m pixel goes; no depth (0 or NaN) stays masked; unmasked pixels stay unmasked.
+        assert_eq!(m.as_bytes(), &[1, 0, 0, 1, 1, 0]);
     }
 
     #[test]

@@ -20,6 +20,6 @@ pub mod replay;
 
 pub use azimuth::{Band, Column, ObstacleBand, ObstaclePrior, azimuth_to_column, grow_along_body, obstacle_to_band, refind_body, region_to_band};
 pub use mask::Mask;
-pub use peers::{PeerBox, project_box};
+pub use peers::{PeerBox, far_depth, project_box};
 pub use export::{KeyframeExporter, hello_from_calibration};
 pub use replay::{MaskConfig, MaskMode, NoHooks, ReplayError, ReplayHooks, ReplayOptions, ReplayResult, VoConfig, replay, replay_with};

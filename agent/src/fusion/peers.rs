@@ -39,6 +39,13 @@ impl PeerBox {
     }
 }
 
+/// Camera depth of the box's farthest corner seen from `t_world_cam`: nothing of the body lies deeper, so
+/// what the depth image measures beyond it inside the box's image is background seen past the body.
+pub fn far_depth(t_world_cam: &Isometry3<f64>, peer: &PeerBox) -> f64 {
+    let t_cam_world = t_world_cam.inverse();
+    peer.corners().iter().map(|p| (t_cam_world * p).z).fold(f64::NEG_INFINITY, f64::max)
+}
+
 /// Image polygon (convex, counter-clockwise in pixel coordinates) of a peer box seen by a camera at
 /// `t_world_cam`, or `None` when the box is entirely behind the near plane. The polygon may extend far
 /// beyond the image; rasterisation clips it.
@@ -149,6 +156,12 @@ mod tests {
             });
             assert!(inside, "{uv:?} outside {poly:?}");
         }
+    }
+
+    #[test]
+    fn far_depth_is_the_deepest_corner() {
+        // A unit cube 3 m ahead: its back face is at 3.5 m.
+        assert!((far_depth(&Isometry3::identity(), &cube_at(3.0)) - 3.5).abs() < 1e-12);
     }
 
     #[test]

@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 use super::azimuth::{Band, Column, ObstacleBand, azimuth_to_column, ObstaclePrior, grow_along_body, obstacle_to_band, refind_body, region_to_band};
 use super::export::KeyframeExporter;
 use super::mask::Mask;
-use super::peers::{PeerBox, project_box};
+use super::peers::{PeerBox, far_depth, project_box};
 
 /// Which obstacle prior masks the images.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -112,7 +112,8 @@ pub struct MaskConfig {
     /// largest footprint half-diagonal of the other robots (`obstacle_half_width` is then unused).
     pub obstacle_size_from_fleet: bool,
     /// Inside an SSL band whose obstacle depth was measured, mask only what is not measured beyond the
-    /// obstacle's far side (its depth plus twice the half-width); false masks the band's full height.
+    /// obstacle's far side (its depth plus twice the half-width), and inside a peer box only what is not
+    /// measured [`PEER_GATE_SLACK`] beyond its farthest corner; false masks full bands and whole boxes.
     pub depth_gate: bool,
     /// With the depth gate: follow the obstacle's body in the depth image up to this many metres beyond its
     /// band on either side ([`grow_along_body`]); 0 keeps the band.
@@ -288,6 +289,11 @@ impl MaskScore {
         Self { dynamic: dyn_px as f64 / n, recall: if dyn_px == 0 { 1.0 } else { hit as f64 / dyn_px as f64 }, excess: extra as f64 / n }
     }
 }
+
+/// With the depth gate, a peer box's image keeps what is measured more than this beyond the box's farthest
+/// corner (metres): the background seen past the body. The slack covers the peer's pose error (ground truth
+/// offline; the fleet state's latest pose, some centimetres old, live).
+pub const PEER_GATE_SLACK: f64 = 0.3;
 
 /// Frames where dynamic bodies cover at least this fraction of the image count in [`ReplayResult::mask_scores`].
 pub const SCORED_DYNAMIC_FRACTION: f64 = 0.05;
@@ -493,6 +499,9 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                             if let Some(poly) = project_box(&cam, &own, b) {
                                 part.clear();
                                 part.fill_convex_polygon(&poly);
+                                if cfg.masks.depth_gate {
+                                    part.clear_beyond(&frame.depth, far_depth(&own, b) + PEER_GATE_SLACK);
+                                }
                                 mask.union(&part);
                             }
                         }
@@ -508,6 +517,9 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                             if let Some(poly) = project_box(&cam, &own, &b) {
                                 part.clear();
                                 part.fill_convex_polygon(&poly);
+                                if cfg.masks.depth_gate {
+                                    part.clear_beyond(&frame.depth, far_depth(&own, &b) + PEER_GATE_SLACK);
+                                }
                                 mask.union(&part);
                             }
                         }
