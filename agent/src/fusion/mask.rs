@@ -58,15 +58,17 @@ impl Mask {
         self.data.fill(0);
     }
 
+    /// Columns `u0..=u1` clipped to the image, or `None` when none are left.
+    fn clip_columns(&self, u0: i64, u1: i64) -> Option<(usize, usize)> {
+        let (lo, hi) = (u0.max(0), u1.min(self.width as i64 - 1));
+        (lo <= hi).then(|| (lo as usize, hi as usize))
+    }
+
     /// Masks the columns `u0..=u1` (clipped to the image) over the full height: a vertical band.
     pub fn fill_columns(&mut self, u0: i64, u1: i64) {
-        let lo = u0.max(0);
-        let hi = u1.min(self.width as i64 - 1);
-        if lo > hi {
-            return;
-        }
+        let Some((lo, hi)) = self.clip_columns(u0, u1) else { return };
         for row in self.data.chunks_exact_mut(self.width) {
-            row[lo as usize..=hi as usize].fill(1);
+            row[lo..=hi].fill(1);
         }
     }
 
@@ -75,13 +77,8 @@ impl Mask {
     /// further is background seen past an obstacle and stays usable.
     pub fn fill_columns_nearer(&mut self, u0: i64, u1: i64, depth: &DepthImage, far: f64) {
         debug_assert_eq!(depth.data.len(), self.data.len());
-        let lo = u0.max(0);
-        let hi = u1.min(self.width as i64 - 1);
-        if lo > hi {
-            return;
-        }
+        let Some((lo, hi)) = self.clip_columns(u0, u1) else { return };
         let far = far as f32;
-        let (lo, hi) = (lo as usize, hi as usize);
         for (row, zs) in self.data.chunks_exact_mut(self.width).zip(depth.data.chunks_exact(self.width)) {
             for (m, &z) in row[lo..=hi].iter_mut().zip(&zs[lo..=hi]) {
                 // `!(z > 0)` also catches NaN: no usable depth.

@@ -165,17 +165,19 @@ impl VoConfig {
                 message: "masks.min_source_distance must be positive and masks.border_px at least 1".into(),
             });
         }
-        if !(cfg.masks.obstacle_half_width >= 0.0 && cfg.masks.obstacle_half_width.is_finite()) {
-            return Err(ReplayError::Config {
-                path: path.into(),
-                message: "masks.obstacle_half_width must be a finite number of metres, at least 0".into(),
-            });
-        }
-        if !(cfg.masks.body_reach >= 0.0 && cfg.masks.body_reach.is_finite() && cfg.masks.body_hold_s >= 0.0 && cfg.masks.body_hold_s.is_finite() && cfg.masks.body_max_depth >= 0.0 && cfg.masks.body_max_depth.is_finite()) {
-            return Err(ReplayError::Config {
-                path: path.into(),
-                message: "masks.body_reach, masks.body_max_depth (metres) and masks.body_hold_s (seconds) must be finite and at least 0".into(),
-            });
+        let m = &cfg.masks;
+        for (key, value, unit) in [
+            ("obstacle_half_width", m.obstacle_half_width, "metres"),
+            ("body_reach", m.body_reach, "metres"),
+            ("body_max_depth", m.body_max_depth, "metres"),
+            ("body_hold_s", m.body_hold_s, "seconds"),
+        ] {
+            if !(value >= 0.0 && value.is_finite()) {
+                return Err(ReplayError::Config {
+                    path: path.into(),
+                    message: format!("masks.{key} must be a finite number of {unit}, at least 0"),
+                });
+            }
         }
         Ok(cfg)
     }
@@ -275,7 +277,8 @@ pub struct MaskScore {
 }
 
 impl MaskScore {
-    fn of(mask: &Mask, dynamic: &[u8]) -> Self {
+    fn of(mask: &Mask, dynamic: &Mask) -> Self {
+        let dynamic = dynamic.as_bytes();
         let (mut dyn_px, mut hit, mut extra) = (0usize, 0usize, 0usize);
         for (&m, &d) in mask.as_bytes().iter().zip(dynamic) {
             match (m != 0, d != 0) {
@@ -439,6 +442,13 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
         });
         for (i, item) in rx.iter().enumerate() {
             let (mut frame, oracle) = item?;
+            let oracle = oracle
+                .map(|m| {
+                    Mask::from_bytes(cam.width, cam.height, m.as_raw()).ok_or_else(|| {
+                        mode_err(format!("mask of frame {} is not {}x{}", frame.index, cam.width, cam.height))
+                    })
+                })
+                .transpose()?;
             if i < 10 {
                 check_depth_scale(&frame, &cal, &dataset.frames()[i].depth_path)?;
             }
@@ -493,18 +503,20 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                         held = bodies;
                     }
                 }
+                // A peer's box seen from `own` (T_world_cam), depth-gated like the SSL bands.
+                let mut add_peer = |own: &Isometry3<f64>, b: &PeerBox| {
+                    if let Some(poly) = project_box(&cam, own, b) {
+                        part.clear();
+                        part.fill_convex_polygon(&poly);
+                        if cfg.masks.depth_gate {
+                            part.clear_beyond(&frame.depth, far_depth(own, b) + PEER_GATE_SLACK);
+                        }
+                        mask.union(&part);
+                    }
+                };
                 if mode.uses_peers() && opts.live_peers {
                     if let Some((own, boxes)) = hooks.peers(frame.stamp, last_pose.0, &last_pose.1) {
-                        for b in &boxes {
-                            if let Some(poly) = project_box(&cam, &own, b) {
-                                part.clear();
-                                part.fill_convex_polygon(&poly);
-                                if cfg.masks.depth_gate {
-                                    part.clear_beyond(&frame.depth, far_depth(&own, b) + PEER_GATE_SLACK);
-                                }
-                                mask.union(&part);
-                            }
-                        }
+                        boxes.iter().for_each(|b| add_peer(&own, b));
                     }
                 }
                 if !peers.is_empty() {
@@ -513,37 +525,18 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                     })?;
                     for p in &peers {
                         if let Some(t_world_cam) = pose_at(&p.ground_truth, frame.stamp, 0.1) {
-                            let b = PeerBox { t_world_base: t_world_cam * p.t_base_cam.inverse(), footprint: p.footprint };
-                            if let Some(poly) = project_box(&cam, &own, &b) {
-                                part.clear();
-                                part.fill_convex_polygon(&poly);
-                                if cfg.masks.depth_gate {
-                                    part.clear_beyond(&frame.depth, far_depth(&own, &b) + PEER_GATE_SLACK);
-                                }
-                                mask.union(&part);
-                            }
+                            add_peer(&own, &PeerBox { t_world_base: t_world_cam * p.t_base_cam.inverse(), footprint: p.footprint });
                         }
                     }
                 }
-                if let Some(m) = oracle.as_ref().filter(|_| mode == MaskMode::Oracle) {
-                    let om = Mask::from_bytes(cam.width, cam.height, m.as_raw()).ok_or_else(|| {
-                        mode_err(format!("mask of frame {} is not {}x{}", frame.index, cam.width, cam.height))
-                    })?;
-                    mask.union(&om);
+                if let Some(om) = oracle.as_ref().filter(|_| mode == MaskMode::Oracle) {
+                    mask.union(om);
                 }
                 mask.dilate(cfg.masks.margin_px);
                 mask.invalidate_depth(&mut frame.depth);
             }
-            let mask_score = match (&oracle, opts.score_masks) {
-                (Some(m), true) if m.as_raw().len() == cam.width * cam.height => {
-                    if !use_mask {
-                        mask.clear();
-                    }
-                    Some(MaskScore::of(&mask, m.as_raw()))
-                }
-                (Some(_), true) => return Err(mode_err(format!("mask of frame {} is not {}x{}", frame.index, cam.width, cam.height))),
-                _ => None,
-            };
+            // Without a mask mode `mask` stays empty: it scores as nothing masked.
+            let mask_score = oracle.as_ref().filter(|_| opts.score_masks).map(|om| MaskScore::of(&mask, om));
             let t1 = Instant::now();
             let r = tracker.track(frame.index, frame.stamp, &gray, &frame.depth, use_mask.then(|| mask.as_bytes()))?;
             let t2 = Instant::now();

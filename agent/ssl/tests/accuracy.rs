@@ -320,7 +320,8 @@ fn turning_array_told_its_rotation_keeps_the_talker() {
         }
         out
     };
-    let times: Vec<f64> = run(false).iter().map(|o| o.0).collect();
+    let blind = run(false);
+    let times: Vec<f64> = blind.iter().map(|o| o.0).collect();
     let active = active_mask(&dry, &times, 0);
     // While turning (from 0.2 s after the turn starts to its end) and the talker talks.
     let frames: Vec<usize> = (0..times.len()).filter(|&i| active[i] && times[i] >= turn_from + 0.2 && times[i] <= turn_from + 1.5).collect();
@@ -329,7 +330,7 @@ fn turning_array_told_its_rotation_keeps_the_talker() {
         let within = e.iter().filter(|&&x| x <= 10.0).count() as f64 / frames.len() as f64;
         (mean(&e), within)
     };
-    let (blind_err, blind_within) = stats(&run(false));
+    let (blind_err, blind_within) = stats(&blind);
     let (told_err, told_within) = stats(&run(true));
     println!(
         "turning 90 deg/s ({kind}), {} frames: not told mean err {blind_err:.1} deg, {:.0}% within 10 deg | told {told_err:.1} deg, {:.0}% within 10 deg",
