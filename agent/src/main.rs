@@ -31,13 +31,14 @@ enum Command {
     Stream(af_agent::link::stream::StreamArgs),
 }
 
-fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
+fn main() -> std::process::ExitCode {
+    let result = match Cli::parse().command {
         Command::Ssl(args) => ssl_cmd::run(&args),
         Command::SslBench(args) => ssl_cmd::bench(&args),
         Command::Vo(args) => vo_cmd::run(&args),
         Command::VoBench(args) => vo_cmd::bench(&args),
         Command::Run(args) => run_cmd::run(&args),
         Command::Stream(args) => af_agent::link::stream::run(&args),
-    }
+    };
+    af_common::cli::exit_code("af-agent", result)
 }

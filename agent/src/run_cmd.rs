@@ -190,7 +190,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let drained = link.wait_drained(Duration::from_secs_f64(args.drain_timeout.max(0.0)));
     let s = link.status();
     link.close();
-    println!("{} robot={robot} sent_keyframes={keyframes} acknowledged={} pending={}", r.summary(), s.acknowledged, s.pending.keyframes);
+    af_common::outln!("{} robot={robot} sent_keyframes={keyframes} acknowledged={} pending={}", r.summary(), s.acknowledged, s.pending.keyframes);
     if !drained {
         bail!("{} keyframes still unacknowledged after {} s", s.pending.keyframes, args.drain_timeout);
     }

@@ -161,7 +161,7 @@ pub fn bench(args: &SslBenchArgs) -> Result<()> {
         ),
         None => eprintln!("ssl-bench: wall {:.3} s", r.wall_s),
     }
-    println!(
+    af_common::outln!(
         "ssl rtf={:.2} mics={} bins={} q={} d={} threads=1",
         r.rtf, r.mics, r.bins, r.taps, r.directions
     );

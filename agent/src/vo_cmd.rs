@@ -136,13 +136,13 @@ pub fn run(args: &VoArgs) -> Result<()> {
         }
         w.flush()?;
     }
-    println!("{}", r.summary());
+    af_common::outln!("{}", r.summary());
     if let Some(line) = r.mask_scores() {
-        println!("{line}");
+        af_common::outln!("{line}");
     }
     if !r.ground_truth.is_empty() {
         let e = ate(&r.ground_truth, &r.trajectory, &EvalOptions::default())?;
-        println!(
+        af_common::outln!(
             "vo ate_rmse={:.4} ate_max={:.4} pairs={} (se3 alignment, against {}; odometry epochs are not linked)",
             e.stats.rmse,
             e.stats.max,
@@ -280,7 +280,7 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
     let mean = per_frame.iter().sum::<f64>() / n as f64;
     let fmt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.2}"));
     let cpu_fps = track_cpu_ms.filter(|&m| m > 0.0).map(|m| 1e3 / m);
-    println!(
+    af_common::outln!(
         "vo-bench source=\"{source}\" frames={n} size={}x{} features={} track_fps={:.1} track_fps_cpu={} track_ms_mean={:.2} \
          track_ms_p50={:.2} track_ms_p95={:.2} track_cpu_ms={} extract_ms={:.2} extract_cpu_ms={} opencv_orb_ms={:.2} \
          opencv_orb_cpu_ms={} extract_vs_opencv_orb={:.2} track_vs_opencv_orb={:.2} lost={lost} ssl_thread={ssl}",

@@ -4,6 +4,7 @@
 //! (the transform that maps points from frame `b` into frame `a`).
 
 pub mod align;
+pub mod cli;
 pub mod config;
 pub mod data;
 pub mod dataset;

@@ -50,11 +50,5 @@ fn main() -> ExitCode {
         Command::Report(args) => report_cmd::run(&args),
         Command::MapBench(args) => map_bench_cmd::run(&args),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("af-server: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    af_common::cli::exit_code("af-server", result)
 }

@@ -42,7 +42,7 @@ pub fn run(args: &MapBenchArgs) -> Result<()> {
             eprintln!("map-bench: {line}");
         }
     })?;
-    println!("{result}");
+    af_common::outln!("{result}");
     eprintln!("{}", result.context());
     Ok(())
 }

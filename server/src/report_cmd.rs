@@ -47,10 +47,10 @@ pub fn run(args: &ReportArgs) -> Result<()> {
     }
     let robots: Value = serde_json::from_str(&get(&args.api, "/api/v1/robots")?)?;
     let graph: Value = serde_json::from_str(&get(&args.api, "/api/v1/graph")?)?;
-    println!("Fleet (graph version {}):", graph["graph_version"]);
-    println!("{:<16} {:<13} {:>9} {:>7} {:<14}", "robot", "status", "keyframes", "epochs", "merged map");
+    af_common::outln!("Fleet (graph version {}):", graph["graph_version"]);
+    af_common::outln!("{:<16} {:<13} {:>9} {:>7} {:<14}", "robot", "status", "keyframes", "epochs", "merged map");
     for r in robots["robots"].as_array().into_iter().flatten() {
-        println!(
+        af_common::outln!(
             "{:<16} {:<13} {:>9} {:>7} {:<14}",
             r["id"].as_str().unwrap_or("?"),
             r["status"].as_str().unwrap_or("?"),
@@ -60,7 +60,7 @@ pub fn run(args: &ReportArgs) -> Result<()> {
         );
     }
     let loops = &graph["loops"];
-    println!(
+    af_common::outln!(
         "loops: {} accepted, {} pending, {} rejected by consistency, {} rejected by the graph; merged maps: {}",
         loops["accepted"].as_u64().unwrap_or(0),
         loops["pending"].as_u64().unwrap_or(0),
@@ -68,7 +68,7 @@ pub fn run(args: &ReportArgs) -> Result<()> {
         loops["rejected_graph"].as_u64().unwrap_or(0),
         graph["merged_maps"].as_array().map_or(0, Vec::len)
     );
-    println!();
-    print!("{}", get(&args.api, "/api/v1/ate?format=text")?);
+    af_common::outln!("");
+    af_common::out!("{}", get(&args.api, "/api/v1/ate?format=text")?);
     Ok(())
 }

@@ -72,8 +72,11 @@ enum Command {
     },
 }
 
-fn main() -> anyhow::Result<()> {
-    let cli = Cli::parse();
+fn main() -> std::process::ExitCode {
+    af_common::cli::exit_code("af-sim", run(Cli::parse()))
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Generate { scenario, out, seed, quiet } => {
             let loaded = LoadedScenario::load(&scenario)?;
@@ -81,7 +84,7 @@ fn main() -> anyhow::Result<()> {
             let s = af_sim::generate(&loaded, &out, &Options { seed, progress: !quiet })
                 .with_context(|| format!("generating {} into {}", scenario.display(), out.display()))?;
             for r in &s.robots {
-                println!(
+                af_common::outln!(
                     "{}: {} frames, moving bodies cover {:.1} % of the image on average, {:.1} % at most{}",
                     r.id,
                     r.frames,
@@ -91,24 +94,24 @@ fn main() -> anyhow::Result<()> {
                 );
             }
             match &s.speech_from {
-                Some(d) => println!("speech from recordings in {}", d.display()),
-                None => println!("speech (if any) synthesised"),
+                Some(d) => af_common::outln!("speech from recordings in {}", d.display()),
+                None => af_common::outln!("speech (if any) synthesised"),
             }
-            println!("audio {:.1} s, rendering and writing {:.1} s; dataset in {}", s.audio_seconds, s.render_seconds, out.display());
+            af_common::outln!("audio {:.1} s, rendering and writing {:.1} s; dataset in {}", s.audio_seconds, s.render_seconds, out.display());
         }
         Command::Check { scenario, seed, step, map, timeline } => {
             let loaded = LoadedScenario::load(&scenario)?;
             let world = World::build(&loaded, seed.unwrap_or(loaded.scenario.seed))?;
-            println!("{}: valid; robots: {}, people: {}, sound sources: {}", scenario.display(), world.robots.len(), world.people.len(), world.sources.len());
+            af_common::outln!("{}: valid; robots: {}, people: {}, sound sources: {}", scenario.display(), world.robots.len(), world.people.len(), world.sources.len());
             anyhow::ensure!(step > 0.0, "--step must be positive");
             if let Some(m) = &map {
                 af_sim::map::write_map(&world, m)?;
-                println!("map written to {}", m.display());
+                af_common::outln!("map written to {}", m.display());
             }
-            print!("{}", af_sim::stats::compute(&world, step, 4));
+            af_common::out!("{}", af_sim::stats::compute(&world, step, 4));
             if let Some(dt) = timeline {
                 anyhow::ensure!(dt > 0.0, "--timeline must be positive");
-                print!("{}", af_sim::stats::timeline(&world, dt));
+                af_common::out!("{}", af_sim::stats::timeline(&world, dt));
             }
         }
         Command::Snapshot { scenario, robot, time, out, seed } => {
@@ -124,13 +127,13 @@ fn main() -> anyhow::Result<()> {
             }
             let img = image::RgbImage::from_raw(f.width as u32, f.height as u32, rgb).context("frame buffer size")?;
             img.save(&out).with_context(|| format!("writing {}", out.display()))?;
-            println!("{robot} at {time} s: moving bodies cover {:.1} % of the image; written to {}", 100.0 * f.dynamic_fraction(), out.display());
+            af_common::outln!("{robot} at {time} s: moving bodies cover {:.1} % of the image; written to {}", 100.0 * f.dynamic_fraction(), out.display());
         }
         Command::Bench { scenario, frames, seed } => {
             let loaded = LoadedScenario::load(&scenario)?;
             anyhow::ensure!(frames > 0, "--frames must be positive");
             let report = af_sim::bench::run(&loaded, frames, seed.unwrap_or(loaded.scenario.seed))?;
-            print!("{report}");
+            af_common::out!("{report}");
         }
     }
     Ok(())

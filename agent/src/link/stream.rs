@@ -121,7 +121,7 @@ pub fn run(args: &StreamArgs) -> anyhow::Result<()> {
         _ => 0,
     };
     if first > 0 {
-        println!(
+        af_common::outln!(
             "af-agent stream: robot {id} resumes at seq {first} ({} waiting in the outbox)",
             link.status().pending.keyframes
         );
@@ -133,7 +133,7 @@ pub fn run(args: &StreamArgs) -> anyhow::Result<()> {
         let k = robot.keyframe(seq);
         link.send_keyframe(args.epoch, seq, &k.keyframe)?;
         if seq % 100 == 99 {
-            println!("af-agent stream: robot {id} queued {} keyframes", seq + 1);
+            af_common::outln!("af-agent stream: robot {id} queued {} keyframes", seq + 1);
         }
         // Poses between this keyframe and the next, paced like camera frames when a rate is set.
         for j in 0..args.poses_per_keyframe {
@@ -157,7 +157,7 @@ pub fn run(args: &StreamArgs) -> anyhow::Result<()> {
     }
     let drained = link.wait_drained(Duration::from_secs_f64(args.drain_timeout));
     let s = link.status();
-    println!(
+    af_common::outln!(
         "af-agent stream: robot {id}: queued seqs {first}..{} in {queued_s:.2} s; {} sent, {} rewinds, {} acknowledged, {} pending",
         args.synthetic, s.sent, s.rewinds, s.acknowledged, s.pending.keyframes
     );
@@ -165,7 +165,7 @@ pub fn run(args: &StreamArgs) -> anyhow::Result<()> {
     if !drained {
         bail!("{} keyframes still unacknowledged after {} s", s.pending.keyframes, args.drain_timeout);
     }
-    println!("af-agent stream: robot {id}: outbox drained");
+    af_common::outln!("af-agent stream: robot {id}: outbox drained");
     Ok(())
 }
 

@@ -135,14 +135,5 @@ fn run(cli: Cli) -> Result<String> {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    match run(cli) {
-        Ok(line) => {
-            println!("{line}");
-            ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("af-eval: error: {e:#}");
-            ExitCode::from(2)
-        }
-    }
+    af_common::cli::exit_code("af-eval", run(cli).map(|line| af_common::outln!("{line}")))
 }

@@ -109,7 +109,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     };
     let stored = Store::open_read_only(server.store_path())?.keyframe_count(None)?;
     // Tests and scripts wait for this line.
-    println!(
+    af_common::outln!(
         "af-server ready: fleet {} listening on {} store {} ({stored} keyframes) api {} mapping {}",
         config.fleet,
         config.zenoh.listen.join(","),
@@ -132,7 +132,7 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
     for robot in robots {
         let c = totals.robot(&robot);
         let get = |name: &str| c.get(name).copied().unwrap_or_default();
-        println!(
+        af_common::outln!(
             "robot {robot}: received {} ({} bytes), stored {}, duplicate {}, out of order {}, rejected {}",
             get(stats::RECEIVED).messages,
             get(stats::RECEIVED).bytes,
