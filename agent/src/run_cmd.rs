@@ -48,7 +48,7 @@ pub struct RunArgs {
     /// Odometry configuration (default configs/vo.toml when present, else the built-in values).
     #[arg(long)]
     vo_config: Option<PathBuf>,
-    /// SSL constants (default configs/ssl.toml when present, else the reference values).
+    /// SSL constants (default configs/ssl.toml when present, else the built-in values, identical).
     #[arg(long)]
     ssl_config: Option<PathBuf>,
     /// Write T_odom_cam of every frame here (TUM).

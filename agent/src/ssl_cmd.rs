@@ -20,7 +20,7 @@ pub struct SslArgs {
     /// Device file with the microphone geometry and channel order.
     #[arg(long, default_value = DEFAULT_DEVICE)]
     device: PathBuf,
-    /// SSL constants. When the default file is absent the built-in reference values (identical) are used.
+    /// SSL constants. When the default file is absent the built-in values (identical) are used.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Peaks CSV: time_s,peak,azimuth_deg,weight,left_deg,right_deg (one row per peak per frame).

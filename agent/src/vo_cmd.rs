@@ -37,8 +37,8 @@ pub struct VoArgs {
     /// Odometry configuration. When the default file is absent the built-in values (identical) are used.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// SSL constants for the `ssl` modes. When the default file is absent the built-in reference values
-    /// (identical) are used.
+    /// SSL constants for the `ssl` modes. When the default file is absent the built-in values (identical)
+    /// are used.
     #[arg(long)]
     ssl_config: Option<PathBuf>,
     /// Only these frames, `A-B` inclusive or `A-`.
@@ -95,7 +95,7 @@ pub(crate) fn load_config(path: Option<&Path>) -> Result<VoConfig> {
     }
 }
 
-/// The SSL constants: `path`, else configs/ssl.toml when present, else the reference values.
+/// The SSL constants: `path`, else configs/ssl.toml when present, else the built-in values (identical).
 pub(crate) fn load_ssl(path: Option<&Path>) -> Result<af_ssl::SslConfig> {
     match path {
         Some(p) => Ok(af_ssl::SslConfig::load(p)?),

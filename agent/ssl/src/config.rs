@@ -1,5 +1,6 @@
-//! SSL configuration: every constant of the reference method, with the reference values as defaults
-//! (configs/ssl.toml documents each key), and the quantities derived from them at start.
+//! SSL configuration: every constant of the reference method, with the reference values as defaults except
+//! the step size (see the crate docs; configs/ssl.toml documents each key), and the quantities derived from them
+//! at start.
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -124,7 +125,7 @@ impl Default for SslConfig {
             speed_of_sound: 343.0,
             directions: 72,
             variance: 0.1,
-            step_size: 0.07,
+            step_size: 0.2,
             entropy_weight: 0.1,
             max_step_gain: 100.0,
             spatial_smoothing: 0.02,

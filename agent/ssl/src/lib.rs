@@ -22,12 +22,15 @@
 //!   the noise floor far too low for the next 3 s.
 //! - The template fold is applied to the features only: every template has modulus 0.5, which the fold maps to
 //!   itself.
-//! - With the reference constants (eta = 0.07, gamma = 0.1) the weights trail a moving source by about 0.6 s
-//!   (the features themselves by ~0.1 s); `step_size` and `entropy_weight` trade that latency for jitter.
+//! - The exponentiated-gradient step is 0.2, not 0.07. With the reference's step the weights trail a moving
+//!   talker by about 0.6 s (the features themselves by ~0.1 s), and a talker who starts while a steady source
+//!   sounds 35 degrees away (a peer robot's motor) shifts the existing peak towards himself instead of raising
+//!   his own. With 0.2: 0.47 s latency, both of two talkers 60 degrees apart found in 84 % of double-talk frames
+//!   instead of 65 %, static and reverberant accuracy unchanged (`accuracy` tests on CMU ARCTIC speech).
 //! - On a robot the array itself turns, which the reference method cannot tell from sources moving:
 //!   [`Localizer::rotate_array`] takes the array's yaw (from the robot's odometry) and shifts the weights by it, so
 //!   a source standing in the room stays where it is in them (test `turning_array_told_its_rotation_keeps_the_talker`:
-//!   at 90 deg/s, mean error 7.4 deg told vs 36.4 deg not told).
+//!   at 90 deg/s, mean error 8.2 deg told vs 24.8 deg not told).
 
 pub mod audio;
 pub mod bench;

@@ -26,7 +26,11 @@ pub struct Out {
 }
 
 pub fn run_dprtf(geometry: &ArrayGeometry, channels: &[Vec<f64>]) -> Vec<Out> {
-    let mut loc = Localizer::new(geometry.clone(), SslConfig::default()).unwrap();
+    run_dprtf_with(geometry, channels, SslConfig::default())
+}
+
+pub fn run_dprtf_with(geometry: &ArrayGeometry, channels: &[Vec<f64>], cfg: SslConfig) -> Vec<Out> {
+    let mut loc = Localizer::new(geometry.clone(), cfg).unwrap();
     let ch: Vec<&[f64]> = channels.iter().map(|c| c.as_slice()).collect();
     let mut out = Vec::new();
     loc.push_planar(&ch, |f| {
