@@ -7,10 +7,11 @@ use std::process::ExitCode;
 /// Exit status of a binary that failed.
 pub const FAILURE: u8 = 2;
 
-/// Writes to standard output (and a newline if `newline`). When the reader has gone (`af-agent vo ... | head -1`) the process
-/// ends quietly with success, as C tools do on SIGPIPE: Rust ignores SIGPIPE, so the write fails instead,
-/// and `println!` would turn that failure into a panic. (Restoring SIGPIPE instead would also kill the
-/// server and the agent whenever a network peer hangs up.) Any other write error ends it with [`FAILURE`].
+/// Writes to standard output (and a newline if `newline`). When the reader has gone (`af-agent vo ... |
+/// head -1`) the process ends quietly with success, as C tools do on SIGPIPE: Rust ignores SIGPIPE, so the
+/// write fails instead, and `println!` would turn that failure into a panic. (Restoring SIGPIPE instead would
+/// also kill the server and the agent whenever a network peer hangs up.) Any other write error ends it with
+/// [`FAILURE`].
 pub fn write_out(args: std::fmt::Arguments<'_>, newline: bool) {
     let mut out = std::io::stdout().lock();
     let end: &[u8] = if newline { b"\n" } else { b"" };

@@ -189,8 +189,9 @@ fn talker_starting_beside_a_steady_machine_gets_his_own_peak() {
     let mut x = reverberant(&room, &g, centre, talker_az, 2.0, &dry_talk);
     let level = synth::rms(&x[0]);
     let y = reverberant(&room, &g, centre, motor_az, 3.0, &motor);
-    // The motor 6 dB above the talker at the array: a peer's motor a few metres off and the robot's own
-    // drive beneath it together against a voice.
+    // The motor twice the talker's level averaged over the recording, his 1.5 s of lead silence included:
+    // 4/3 of his level while he talks, 2.5 dB above him at the array (a peer's motor a few metres off and the
+    // robot's own drive beneath it together against a voice).
     let gain = 2.0 * level / synth::rms(&y[0]) * (synth::rms(&dry_talk) / synth::rms(&talk));
     synth::mix_into(&mut x, &y, gain, 0);
     add_sensor_noise(&mut x, SENSOR * level, 43);
