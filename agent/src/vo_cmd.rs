@@ -5,7 +5,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, gray_from_rgb, replay_with};
+use af_agent::fusion::replay::{FrameRecord, MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, gray_from_rgb, replay_with};
 use af_agent::fusion::hello_from_calibration;
 use af_common::protocol::log::LogWriter;
 use af_common::protocol::{Keyframe, KeyframeId, Limits};
@@ -56,6 +56,11 @@ pub struct VoArgs {
     /// masked; E: mean fraction of every image masked where nothing moves).
     #[arg(long)]
     score_masks: bool,
+    /// Per-frame record, tab-separated with a header line: index, timestamp, tracking state, epoch, masked
+    /// fraction, features extracted, inliers, and with --score-masks the fraction of the image covered by moving
+    /// bodies, the share of them masked and the fraction masked where nothing moves.
+    #[arg(long)]
+    frame_log: Option<PathBuf>,
 }
 
 /// Writes every keyframe to a keyframe log.
@@ -136,6 +141,9 @@ pub fn run(args: &VoArgs) -> Result<()> {
         }
         w.flush()?;
     }
+    if let Some(path) = &args.frame_log {
+        write_frame_log(path, &r.frames).with_context(|| format!("writing {}", path.display()))?;
+    }
     af_common::outln!("{}", r.summary());
     if let Some(line) = r.mask_scores() {
         af_common::outln!("{line}");
@@ -159,6 +167,19 @@ pub fn run(args: &VoArgs) -> Result<()> {
         r.wall_seconds
     );
     Ok(())
+}
+
+fn write_frame_log(path: &Path, frames: &[FrameRecord]) -> std::io::Result<()> {
+    let mut w = BufWriter::new(File::create(path)?);
+    writeln!(w, "index\tstamp\tstate\tepoch\tmask_fraction\tfeatures\tinliers\tdynamic\trecall\texcess")?;
+    for f in frames {
+        write!(w, "{}\t{:.6}\t{:?}\t{}\t{:.4}\t{}\t{}", f.index, f.stamp, f.state, f.epoch, f.mask_fraction, f.n_features, f.n_inliers)?;
+        match f.mask_score {
+            Some(s) => writeln!(w, "\t{:.4}\t{:.4}\t{:.4}", s.dynamic, s.recall, s.excess)?,
+            None => writeln!(w, "\t\t\t")?,
+        }
+    }
+    w.flush()
 }
 
 struct BenchFrame {

@@ -113,9 +113,21 @@ fn oracle_masks_are_dilated_and_counted() {
     assert!((m - 60.0 / 640.0).abs() < 1e-4, "{m}");
     assert_eq!(field(&stdout(&o), "vo frames", "lost"), 0.0);
     // Scored against themselves: every moving pixel masked, the margin (2 x 10 columns) in excess.
-    let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--mask", "oracle", "--score-masks"]);
+    let log = dir.join("frames.tsv");
+    let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--mask", "oracle", "--score-masks",
+        "--frame-log", log.to_str().unwrap()]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
+    // One row per frame after the header, the scores in the last three columns.
+    let rows: Vec<Vec<String>> = std::fs::read_to_string(&log).unwrap().lines().map(|l| l.split('\t').map(String::from).collect()).collect();
+    assert_eq!(rows.len(), 13);
+    assert_eq!(rows[0][0], "index");
+    for (i, r) in rows[1..].iter().enumerate() {
+        assert_eq!(r.len(), 10, "{r:?}");
+        assert_eq!(r[0], i.to_string());
+        assert!((r[4].parse::<f64>().unwrap() - 60.0 / 640.0).abs() < 1e-3, "{r:?}");
+        assert_eq!(r[8].parse::<f64>().unwrap(), 1.0);
+    }
     assert_eq!(field(&text, "masks", "dynamic_frames"), 12.0, "{text}");
     assert_eq!(field(&text, "masks", "recall"), 1.0);
     assert_eq!(field(&text, "masks", "missed"), 0.0);

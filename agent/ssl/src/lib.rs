@@ -30,7 +30,9 @@
 //! - On a robot the array itself turns, which the reference method cannot tell from sources moving:
 //!   [`Localizer::rotate_array`] takes the array's yaw (from the robot's odometry) and shifts the weights by it, so
 //!   a source standing in the room stays where it is in them (test `turning_array_told_its_rotation_keeps_the_talker`:
-//!   at 90 deg/s, mean error 8.2 deg told vs 24.8 deg not told).
+//!   at 90 deg/s, mean error 8.7 deg told vs 24.8 deg not told). It shifts by whole steps once the turn reaches
+//!   three quarters of one ([`localizer::SHIFT_AT_STEPS`]), so the odometry's own yaw errors of a few degrees
+//!   are not fed back.
 
 pub mod audio;
 pub mod bench;

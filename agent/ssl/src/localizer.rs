@@ -81,6 +81,17 @@ impl Frame {
     }
 }
 
+/// Turn, in direction steps, that `Localizer::rotate_array` accumulates before it shifts the weights by whole
+/// steps. The turn comes from the robot's visual odometry, whose yaw errs by a few degrees exactly when SSL
+/// matters most: a close talker crossing the view drags it. Shifting at half a step fed that error back: on the
+/// simulated Spark fleet a person walking past a robot that had turned 2.5 degrees made the weights jump a whole
+/// step just as his peak was forming, it rose 0.23 s later, the odometry followed him meanwhile, and its yaw
+/// error moved the weights further (spark3, 8 s cut, 12 seeds: ATE 0.011 m mean with one 0.11 m failure, against
+/// 0.0015 m with three quarters). A real turn is still followed, at most three quarters of a step behind;
+/// templates turned continuously under the weights (no quantisation at all) did worse still (0.025 m), as every
+/// degree of the error reached the weights.
+pub const SHIFT_AT_STEPS: f64 = 0.75;
+
 /// Online multi-source DP-RTF localiser. Everything is allocated in `new`; pushing samples does not allocate.
 pub struct Localizer {
     cfg: SslConfig,
@@ -96,8 +107,8 @@ pub struct Localizer {
     frame: Frame,
     frames_done: u64,
     start_time_s: f64,
-    /// Array rotation reported by `rotate_array` not yet applied to the weights (less than half a direction
-    /// step), degrees.
+    /// Array rotation reported by `rotate_array` not yet applied to the weights (less than `SHIFT_AT_STEPS` of a
+    /// direction step), degrees.
     pending_yaw_deg: f64,
 }
 
@@ -176,15 +187,16 @@ impl Localizer {
     /// sources are, built up over many frames; while the robot turns they would smear over the directions it
     /// turns through and a source would only show as a peak once the robot stopped. Shifting them keeps that
     /// memory fixed to the room instead of the array. The shift is by whole direction steps (the rest is carried
-    /// to the next call), so no interpolation blurs the weights; the peaks follow with the next frame.
+    /// to the next call), so no interpolation blurs the weights; the peaks follow with the next frame. A shift
+    /// waits until the turn not yet applied reaches [`SHIFT_AT_STEPS`] of a step.
     pub fn rotate_array(&mut self, yaw_deg: f64) {
         if !yaw_deg.is_finite() {
             return;
         }
         let step = 360.0 / self.cfg.directions as f64;
         self.pending_yaw_deg += yaw_deg;
-        let steps = (self.pending_yaw_deg / step).round();
-        if steps != 0.0 {
+        if self.pending_yaw_deg.abs() >= SHIFT_AT_STEPS * step {
+            let steps = (self.pending_yaw_deg / step).round();
             self.mixture.shift(steps as i64);
             self.pending_yaw_deg -= steps * step;
         }
@@ -281,5 +293,39 @@ impl Localizer {
             &mut f.peaks,
         );
         self.frames_done += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn small_turns_wait_for_three_quarters_of_a_step() {
+        let g = ArrayGeometry::centre_and_ring(6, 0.04, 90.0).unwrap();
+        let mut loc = Localizer::new(g, SslConfig::default()).unwrap();
+        // Weight i + 1 at direction i (normalised): which direction's weight sits at 0 shows the net shift.
+        let marked: Vec<f64> = (0..72).map(|i| 1.0 + i as f64).collect();
+        let total: f64 = marked.iter().sum();
+        loc.mixture.set_weights_for_test(&marked.iter().map(|v| v / total).collect::<Vec<_>>());
+        let at_zero = |loc: &Localizer| (loc.mixture.weights()[0] * total).round() as usize;
+        // 3.5 degrees (past half of the 5-degree step, short of three quarters), shaking by +-0.2: no shift.
+        loc.rotate_array(3.5);
+        for k in 0..20 {
+            loc.rotate_array(if k % 2 == 0 { 0.2 } else { -0.2 });
+            assert_eq!(at_zero(&loc), 1, "shifted at shake {k}");
+        }
+        // 3.8 in all: one step (direction 1's weight moves to 0), remainder -1.2.
+        loc.rotate_array(0.3);
+        assert_eq!(at_zero(&loc), 2);
+        // Back by 2.5 (remainder -3.7): still no shift; 0.1 more and it shifts back.
+        loc.rotate_array(-2.5);
+        assert_eq!(at_zero(&loc), 2);
+        loc.rotate_array(-0.1);
+        assert_eq!(at_zero(&loc), 1);
+        // A fast turn in one call shifts by the nearest whole number of steps: 12 degrees on the remainder 1.2
+        // make 13.2, three steps.
+        loc.rotate_array(12.0);
+        assert_eq!(at_zero(&loc), 4);
     }
 }

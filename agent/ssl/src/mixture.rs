@@ -191,6 +191,11 @@ impl Mixture {
         }
     }
 
+    #[cfg(test)]
+    pub(crate) fn set_weights_for_test(&mut self, w: &[f64]) {
+        self.weights.copy_from_slice(w);
+    }
+
     /// Reset the weights to uniform.
     pub fn reset(&mut self) {
         self.weights.iter_mut().for_each(|w| *w = 1.0 / self.directions as f64);

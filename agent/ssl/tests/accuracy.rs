@@ -389,21 +389,23 @@ fn turning_array_told_its_rotation_keeps_the_talker() {
     let frames: Vec<usize> = (0..times.len()).filter(|&i| active[i] && times[i] >= turn_from + 0.2 && times[i] <= turn_from + 1.5).collect();
     let stats = |out: &[(f64, Option<f64>)]| {
         let e: Vec<f64> = frames.iter().filter_map(|&f| out[f].1.map(|a| angle_diff_deg(a, traj(times[f])))).collect();
-        let within = e.iter().filter(|&&x| x <= 10.0).count() as f64 / frames.len() as f64;
+        let within = e.iter().filter(|&&x| x <= 12.5).count() as f64 / frames.len() as f64;
         (mean(&e), within)
     };
     let (blind_err, blind_within) = stats(&blind);
     let (told_err, told_within) = stats(&run(true));
     println!(
-        "turning 90 deg/s ({kind}), {} frames: not told mean err {blind_err:.1} deg, {:.0}% within 10 deg | told {told_err:.1} deg, {:.0}% within 10 deg",
+        "turning 90 deg/s ({kind}), {} frames: not told mean err {blind_err:.1} deg, {:.0}% within 12.5 deg | told {told_err:.1} deg, {:.0}% within 12.5 deg",
         frames.len(),
         100.0 * blind_within,
         100.0 * told_within
     );
     assert!(frames.len() > 80);
-    // What remains when told is the features' own lag (~0.1 s of PSD smoothing: ~9 deg at this rate) and the
-    // jitter of the shipped step (0.2; measured told: 8.2 deg, 68 % within 10 deg on CMU ARCTIC speech, 10.7 deg
-    // and 37 % on the generated signal, against 9.3 deg and 51 % with the reference's 0.07).
-    assert!(told_within >= 0.33 && told_err <= 0.4 * blind_err, "told: {told_err:.1} deg, {:.0}% within 10 deg", 100.0 * told_within);
+    // What remains when told is the features' own lag (~0.1 s of PSD smoothing: ~9 deg at this rate, so the
+    // bound sits a few degrees beyond it), the jitter of the shipped step (0.2) and the weights' shifts waiting
+    // for three quarters of a step (af_ssl::localizer::SHIFT_AT_STEPS). Measured told: 8.7 deg, 86 % within 12.5
+    // deg on CMU ARCTIC speech, 11.2 deg and 64 % on the generated signal (shifting at half a step: 8.2 deg / 92 %
+    // and 10.7 deg / 74 %).
+    assert!(told_within >= 0.55 && told_err <= 0.4 * blind_err, "told: {told_err:.1} deg, {:.0}% within 12.5 deg", 100.0 * told_within);
     assert!(blind_err >= 20.0 && blind_within <= 0.2, "not told, the peak should trail the turn: {blind_err:.1} deg");
 }
