@@ -5,9 +5,9 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use af_agent::fusion::hello_from_calibration;
 use af_agent::fusion::peers::PeerBox;
 use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, replay_with};
-use af_agent::fusion::hello_from_calibration;
 use af_agent::link::Link;
 use af_agent::link::stream::load_agent_config;
 use af_common::dataset::{Dataset, OpenOptions};
@@ -85,7 +85,12 @@ impl ReplayHooks for LiveHooks<'_> {
         Ok(())
     }
 
-    fn peers(&mut self, _stamp: f64, epoch: u32, t_odom_cam: &Isometry3<f64>) -> Option<(Isometry3<f64>, Vec<PeerBox>)> {
+    fn peers(
+        &mut self,
+        _stamp: f64,
+        epoch: u32,
+        t_odom_cam: &Isometry3<f64>,
+    ) -> Option<(Isometry3<f64>, Vec<PeerBox>)> {
         let correction = self.link.correction()?;
         let t_world_odom = correction.epochs.iter().find(|e| e.epoch == epoch)?.t_world_odom;
         let state = self.link.fleet_state()?;
@@ -147,7 +152,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .with_context(|| format!("opening {}", args.dataset.display()))?;
     let cal = dataset.calibration().clone();
     let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
-    let config = load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &args.connect, args.outbox.as_deref())?;
+    let config =
+        load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &args.connect, args.outbox.as_deref())?;
     let opts = ReplayOptions {
         mode: args.mask,
         config: load_config(args.vo_config.as_deref())?,
@@ -156,7 +162,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
         live_peers: true,
         score_masks: false,
     };
-    let link = Link::start(config, hello_from_calibration(&cal, "dataset replay")).context("starting the fleet link")?;
+    let link =
+        Link::start(config, hello_from_calibration(&cal, "dataset replay")).context("starting the fleet link")?;
     if let Some(last) = link.last_keyframe_id() {
         bail!(
             "the outbox already holds keyframes of this robot (up to epoch {} seq {}): a dataset replay numbers its \
@@ -165,7 +172,13 @@ pub fn run(args: &RunArgs) -> Result<()> {
             last.seq
         );
     }
-    eprintln!("af-agent run: {robot}: replaying {} frames of {} (mask {}, speed {})", dataset.len(), args.dataset.display(), args.mask, args.speed);
+    eprintln!(
+        "af-agent run: {robot}: replaying {} frames of {} (mask {}, speed {})",
+        dataset.len(),
+        args.dataset.display(),
+        args.mask,
+        args.speed
+    );
     let mut hooks = LiveHooks {
         link: &link,
         robot: robot.clone(),
@@ -190,7 +203,12 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let drained = link.wait_drained(Duration::from_secs_f64(args.drain_timeout.max(0.0)));
     let s = link.status();
     link.close();
-    af_common::outln!("{} robot={robot} sent_keyframes={keyframes} acknowledged={} pending={}", r.summary(), s.acknowledged, s.pending.keyframes);
+    af_common::outln!(
+        "{} robot={robot} sent_keyframes={keyframes} acknowledged={} pending={}",
+        r.summary(),
+        s.acknowledged,
+        s.pending.keyframes
+    );
     if !drained {
         bail!("{} keyframes still unacknowledged after {} s", s.pending.keyframes, args.drain_timeout);
     }

@@ -47,8 +47,8 @@ fn load_ssl_config(path: Option<&Path>) -> Result<SslConfig> {
 }
 
 fn load_geometry(device: &Path) -> Result<ArrayGeometry> {
-    let dev: DeviceConfig = af_common::config::load(device)
-        .with_context(|| format!("reading device file {}", device.display()))?;
+    let dev: DeviceConfig =
+        af_common::config::load(device).with_context(|| format!("reading device file {}", device.display()))?;
     ArrayGeometry::new(dev.microphones.positions_in_channel_order())
         .with_context(|| format!("microphone geometry of {}", device.display()))
 }
@@ -161,9 +161,6 @@ pub fn bench(args: &SslBenchArgs) -> Result<()> {
         ),
         None => eprintln!("ssl-bench: wall {:.3} s", r.wall_s),
     }
-    af_common::outln!(
-        "ssl rtf={:.2} mics={} bins={} q={} d={} threads=1",
-        r.rtf, r.mics, r.bins, r.taps, r.directions
-    );
+    af_common::outln!("ssl rtf={:.2} mics={} bins={} q={} d={} threads=1", r.rtf, r.mics, r.bins, r.taps, r.directions);
     Ok(())
 }

@@ -5,12 +5,14 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use af_agent::fusion::replay::{FrameRecord, MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, gray_from_rgb, replay_with};
 use af_agent::fusion::hello_from_calibration;
-use af_common::protocol::log::LogWriter;
-use af_common::protocol::{Keyframe, KeyframeId, Limits};
+use af_agent::fusion::replay::{
+    FrameRecord, MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, gray_from_rgb, replay_with,
+};
 use af_common::dataset::{Dataset, FrameRange, OpenOptions};
 use af_common::metrics::{EvalOptions, ate};
+use af_common::protocol::log::LogWriter;
+use af_common::protocol::{Keyframe, KeyframeId, Limits};
 use af_common::tum::{self, Trajectory};
 use af_vo::orb::{OrbConfig, OrbExtractor, PlainOrb};
 use af_vo::synthetic::{Scene, kinect_camera, room_path};
@@ -112,7 +114,14 @@ pub(crate) fn load_ssl(path: Option<&Path>) -> Result<af_ssl::SslConfig> {
 pub fn run(args: &VoArgs) -> Result<()> {
     let config = load_config(args.config.as_deref())?;
     let ssl = load_ssl(args.ssl_config.as_deref())?;
-    let opts = ReplayOptions { mode: args.mask, config, ssl, frames: args.frames, live_peers: false, score_masks: args.score_masks };
+    let opts = ReplayOptions {
+        mode: args.mask,
+        config,
+        ssl,
+        frames: args.frames,
+        live_peers: false,
+        score_masks: args.score_masks,
+    };
     let mut hooks = LogHooks(None);
     if let Some(path) = &args.log {
         let ds = Dataset::open_with(&args.dataset, &OpenOptions { frames: args.frames, ..OpenOptions::default() })?;
@@ -121,7 +130,8 @@ pub fn run(args: &VoArgs) -> Result<()> {
         let hello = hello_from_calibration(cal, "dataset replay");
         hooks.0 = Some(LogWriter::create(path, &robot, &hello, &Limits::default())?);
     }
-    let r = replay_with(&args.dataset, &opts, &mut hooks).with_context(|| format!("replaying {}", args.dataset.display()))?;
+    let r = replay_with(&args.dataset, &opts, &mut hooks)
+        .with_context(|| format!("replaying {}", args.dataset.display()))?;
     if let Some(w) = hooks.0.take() {
         w.finish()?;
     }
@@ -173,7 +183,11 @@ fn write_frame_log(path: &Path, frames: &[FrameRecord]) -> std::io::Result<()> {
     let mut w = BufWriter::new(File::create(path)?);
     writeln!(w, "index\tstamp\tstate\tepoch\tmask_fraction\tfeatures\tinliers\tdynamic\trecall\texcess")?;
     for f in frames {
-        write!(w, "{}\t{:.6}\t{:?}\t{}\t{:.4}\t{}\t{}", f.index, f.stamp, f.state, f.epoch, f.mask_fraction, f.n_features, f.n_inliers)?;
+        write!(
+            w,
+            "{}\t{:.6}\t{:?}\t{}\t{:.4}\t{}\t{}",
+            f.index, f.stamp, f.state, f.epoch, f.mask_fraction, f.n_features, f.n_inliers
+        )?;
         match f.mask_score {
             Some(s) => writeln!(w, "\t{:.4}\t{:.4}\t{:.4}", s.dynamic, s.recall, s.excess)?,
             None => writeln!(w, "\t\t\t")?,
@@ -265,7 +279,8 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
     let plain_ms = 1e3 * t.elapsed().as_secs_f64() / n as f64;
     let plain_cpu_ms = cpu().zip(c).map(|(b, a)| 1e3 * (b - a) / n as f64);
 
-    let mut ex = OrbExtractor::new(OrbConfig { n_features: args.features, ..tracker_cfg.orb.clone() }, cam.width, cam.height)?;
+    let mut ex =
+        OrbExtractor::new(OrbConfig { n_features: args.features, ..tracker_cfg.orb.clone() }, cam.width, cam.height)?;
     let (t, c) = (Instant::now(), cpu());
     let mut ours_n = 0;
     for f in &frames {
@@ -321,6 +336,10 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
         extract_ms / plain_ms,
         mean / plain_ms,
     );
-    eprintln!("vo-bench: features per frame: ours {:.0}, opencv {:.0}", ours_n as f64 / n as f64, plain_n as f64 / n as f64);
+    eprintln!(
+        "vo-bench: features per frame: ours {:.0}, opencv {:.0}",
+        ours_n as f64 / n as f64,
+        plain_n as f64 / n as f64
+    );
     Ok(())
 }

@@ -72,7 +72,10 @@ fn stderr(o: &Output) -> String {
 /// The value of `key=` on the line starting with `prefix`.
 fn field(text: &str, prefix: &str, key: &str) -> f64 {
     let line = text.lines().find(|l| l.starts_with(prefix)).unwrap_or_else(|| panic!("no {prefix:?} line in {text}"));
-    let v = line.split_whitespace().find_map(|t| t.strip_prefix(&format!("{key}="))).unwrap_or_else(|| panic!("no {key} in {line}"));
+    let v = line
+        .split_whitespace()
+        .find_map(|t| t.strip_prefix(&format!("{key}=")))
+        .unwrap_or_else(|| panic!("no {key} in {line}"));
     v.parse().unwrap()
 }
 
@@ -82,7 +85,15 @@ fn generated_sequence_is_tracked_and_written() {
     let ds = generate(&dir, 40);
     let out = dir.join("traj.txt");
     let kf = dir.join("kf.txt");
-    let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--keyframes", kf.to_str().unwrap()]);
+    let o = run(&[
+        "vo",
+        "--dataset",
+        ds.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--keyframes",
+        kf.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     let summary = text.lines().next().unwrap();
@@ -114,12 +125,23 @@ fn oracle_masks_are_dilated_and_counted() {
     assert_eq!(field(&stdout(&o), "vo frames", "lost"), 0.0);
     // Scored against themselves: every moving pixel masked, the margin (2 x 10 columns) in excess.
     let log = dir.join("frames.tsv");
-    let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--mask", "oracle", "--score-masks",
-        "--frame-log", log.to_str().unwrap()]);
+    let o = run(&[
+        "vo",
+        "--dataset",
+        ds.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--mask",
+        "oracle",
+        "--score-masks",
+        "--frame-log",
+        log.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     // One row per frame after the header, the scores in the last three columns.
-    let rows: Vec<Vec<String>> = std::fs::read_to_string(&log).unwrap().lines().map(|l| l.split('\t').map(String::from).collect()).collect();
+    let rows: Vec<Vec<String>> =
+        std::fs::read_to_string(&log).unwrap().lines().map(|l| l.split('\t').map(String::from).collect()).collect();
     assert_eq!(rows.len(), 13);
     assert_eq!(rows[0][0], "index");
     for (i, r) in rows[1..].iter().enumerate() {
@@ -135,7 +157,10 @@ fn oracle_masks_are_dilated_and_counted() {
     // Unmasked, nothing is covered and nothing is in excess.
     let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--score-masks"]);
     let text = stdout(&o);
-    assert_eq!((field(&text, "masks", "recall"), field(&text, "masks", "missed"), field(&text, "masks", "excess")), (0.0, 1.0, 0.0));
+    assert_eq!(
+        (field(&text, "masks", "recall"), field(&text, "masks", "missed"), field(&text, "masks", "excess")),
+        (0.0, 1.0, 0.0)
+    );
     // A dataset without the simulator's masks cannot be scored.
     std::fs::remove_file(ds.join("masks.txt")).unwrap();
     let o = run(&["vo", "--dataset", ds.to_str().unwrap(), "--out", out.to_str().unwrap(), "--score-masks"]);
@@ -167,7 +192,10 @@ fn corrupt_datasets_fail_clearly() {
     let o = vo(&[]);
     assert!(!o.status.success());
     let e = stderr(&o);
-    assert!(e.contains("depth looks wrongly scaled") && e.contains("depth.scale = 1") && e.contains("000000.png"), "{e}");
+    assert!(
+        e.contains("depth looks wrongly scaled") && e.contains("depth.scale = 1") && e.contains("000000.png"),
+        "{e}"
+    );
     std::fs::write(&cal_path, &cal).unwrap();
 
     // A depth image that is not a PNG.

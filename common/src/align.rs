@@ -7,9 +7,7 @@
 //! `U D V^T`, the sign matrix `S = diag(1, 1, det(U) det(V))` that turns a reflection into the closest
 //! rotation, `R = U S V^T`, `s = trace(D S) / var(src)`, `t = mu_dst - s R mu_src`.
 
-use nalgebra::{
-    DMatrix, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3,
-};
+use nalgebra::{DMatrix, Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
 
 /// Why an alignment could not be computed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -42,11 +40,7 @@ pub struct Sim3 {
 
 impl Sim3 {
     pub fn identity() -> Self {
-        Self {
-            rotation: Rotation3::identity(),
-            translation: Vector3::zeros(),
-            scale: 1.0,
-        }
+        Self { rotation: Rotation3::identity(), translation: Vector3::zeros(), scale: 1.0 }
     }
 
     /// Maps a point: `s R p + t`.
@@ -73,8 +67,7 @@ impl Sim3 {
     /// The 4x4 matrix `[[s R, t], [0, 1]]`.
     pub fn to_homogeneous(&self) -> nalgebra::Matrix4<f64> {
         let mut m = nalgebra::Matrix4::identity();
-        m.fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&(self.rotation.matrix() * self.scale));
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&(self.rotation.matrix() * self.scale));
         m.fixed_view_mut::<3, 1>(0, 3).copy_from(&self.translation);
         m
     }
@@ -93,27 +86,17 @@ impl Default for Sim3 {
 const RELATIVE_RANK_TOL: f64 = 1e-12;
 
 /// Umeyama alignment of `src` onto `dst` (see the module docs); `with_scale` also estimates the scale.
-pub fn umeyama(
-    src: &[Point3<f64>],
-    dst: &[Point3<f64>],
-    with_scale: bool,
-) -> Result<Sim3, AlignError> {
+pub fn umeyama(src: &[Point3<f64>], dst: &[Point3<f64>], with_scale: bool) -> Result<Sim3, AlignError> {
     if src.len() != dst.len() {
-        return Err(AlignError::LengthMismatch {
-            src: src.len(),
-            dst: dst.len(),
-        });
+        return Err(AlignError::LengthMismatch { src: src.len(), dst: dst.len() });
     }
     let n = src.len();
     if n < 3 {
         return Err(AlignError::TooFewPoints(n));
     }
-    if let Some(index) = src.iter().zip(dst).position(|(a, b)| {
-        !a.coords
-            .iter()
-            .chain(b.coords.iter())
-            .all(|v| v.is_finite())
-    }) {
+    if let Some(index) =
+        src.iter().zip(dst).position(|(a, b)| !a.coords.iter().chain(b.coords.iter()).all(|v| v.is_finite()))
+    {
         return Err(AlignError::NonFinite { index });
     }
 
@@ -135,16 +118,10 @@ pub fn umeyama(
     // eigenvectors of Sigma^T Sigma and so squares the condition number: the rank test and the
     // reflection sign need the small singular values accurate.
     let svd = DMatrix::from_column_slice(3, 3, cov.as_slice()).svd(true, true);
-    let d_raw = [
-        svd.singular_values[0],
-        svd.singular_values[1],
-        svd.singular_values[2],
-    ];
+    let d_raw = [svd.singular_values[0], svd.singular_values[1], svd.singular_values[2]];
     // Both factors were requested, so they are present; a missing one is reported, not unwrapped.
     let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
-        return Err(AlignError::Degenerate {
-            singular_values: d_raw,
-        });
+        return Err(AlignError::Degenerate { singular_values: d_raw });
     };
     let mut order = [0usize, 1, 2];
     order.sort_by(|&i, &j| d_raw[j].total_cmp(&d_raw[i]));
@@ -162,17 +139,9 @@ pub fn umeyama(
         s.z = -1.0;
     }
     let r = u * Matrix3::from_diagonal(&s) * v_t;
-    let scale = if with_scale {
-        (d[0] * s.x + d[1] * s.y + d[2] * s.z) / var_src
-    } else {
-        1.0
-    };
+    let scale = if with_scale { (d[0] * s.x + d[1] * s.y + d[2] * s.z) / var_src } else { 1.0 };
     let translation = mean_dst - r * mean_src * scale;
-    Ok(Sim3 {
-        rotation: Rotation3::from_matrix_unchecked(r),
-        translation,
-        scale,
-    })
+    Ok(Sim3 { rotation: Rotation3::from_matrix_unchecked(r), translation, scale })
 }
 
 #[cfg(test)]
@@ -196,9 +165,7 @@ mod tests {
             x ^= x << 17;
             (x >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
         };
-        (0..n)
-            .map(|_| Point3::new(3.0 * next(), 2.0 * next(), next()))
-            .collect()
+        (0..n).map(|_| Point3::new(3.0 * next(), 2.0 * next(), next())).collect()
     }
 
     fn truth() -> Sim3 {
@@ -224,10 +191,7 @@ mod tests {
     #[test]
     fn rigid_alignment_keeps_unit_scale() {
         let src = cloud(2, 20);
-        let s = Sim3 {
-            scale: 1.0,
-            ..truth()
-        };
+        let s = Sim3 { scale: 1.0, ..truth() };
         let dst: Vec<_> = src.iter().map(|p| s.transform_point(p)).collect();
         let est = umeyama(&src, &dst, false).unwrap();
         assert_eq!(est.scale, 1.0);
@@ -245,18 +209,9 @@ mod tests {
         let src = cloud(3, 200);
         let noise = cloud(4, 200);
         let s = truth();
-        let dst: Vec<_> = src
-            .iter()
-            .zip(&noise)
-            .map(|(p, e)| s.transform_point(p) + e.coords * 0.01)
-            .collect();
+        let dst: Vec<_> = src.iter().zip(&noise).map(|(p, e)| s.transform_point(p) + e.coords * 0.01).collect();
         let est = umeyama(&src, &dst, true).unwrap();
-        let cost = |t: &Sim3| {
-            src.iter()
-                .zip(&dst)
-                .map(|(a, b)| (t.transform_point(a) - b).norm_squared())
-                .sum::<f64>()
-        };
+        let cost = |t: &Sim3| src.iter().zip(&dst).map(|(a, b)| (t.transform_point(a) - b).norm_squared()).sum::<f64>();
         let c0 = cost(&est);
         assert!(rot_dist(&est.rotation, &s.rotation) < 1e-2 && (est.scale - s.scale).abs() < 1e-2);
         // The optimum: any small perturbation increases the cost.
@@ -282,25 +237,15 @@ mod tests {
         // the sign matrix must turn into a proper rotation (det = +1).
         let src = cloud(5, 30);
         let mirror = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, -1.0));
-        let dst: Vec<_> = src
-            .iter()
-            .map(|p| Point3::from(mirror * p.coords))
-            .collect();
+        let dst: Vec<_> = src.iter().map(|p| Point3::from(mirror * p.coords)).collect();
         let est = umeyama(&src, &dst, true).unwrap();
         assert!((est.rotation.matrix().determinant() - 1.0).abs() < 1e-12);
         // The fit is a rotation, not the reflection, so it leaves a residual.
-        let res: f64 = src
-            .iter()
-            .zip(&dst)
-            .map(|(a, b)| (est.transform_point(a) - b).norm_squared())
-            .sum();
+        let res: f64 = src.iter().zip(&dst).map(|(a, b)| (est.transform_point(a) - b).norm_squared()).sum();
         assert!(res > 1e-3);
         // For points in the z = 0 plane the mirror is invisible and the result must be exact (identity).
         let flat: Vec<_> = src.iter().map(|p| Point3::new(p.x, p.y, 0.0)).collect();
-        let flat_mirror: Vec<_> = flat
-            .iter()
-            .map(|p| Point3::from(mirror * p.coords))
-            .collect();
+        let flat_mirror: Vec<_> = flat.iter().map(|p| Point3::from(mirror * p.coords)).collect();
         let est = umeyama(&flat, &flat_mirror, false).unwrap();
         assert!(rot_dist(&est.rotation, &Rotation3::identity()) < 1e-12);
         assert!(est.translation.norm() < 1e-12);
@@ -309,34 +254,17 @@ mod tests {
     #[test]
     fn rejects_bad_inputs() {
         let p = cloud(6, 5);
-        assert_eq!(
-            umeyama(&p, &p[..4], false),
-            Err(AlignError::LengthMismatch { src: 5, dst: 4 })
-        );
-        assert_eq!(
-            umeyama(&p[..2], &p[..2], false),
-            Err(AlignError::TooFewPoints(2))
-        );
+        assert_eq!(umeyama(&p, &p[..4], false), Err(AlignError::LengthMismatch { src: 5, dst: 4 }));
+        assert_eq!(umeyama(&p[..2], &p[..2], false), Err(AlignError::TooFewPoints(2)));
         let same = vec![Point3::new(1.0, 2.0, 3.0); 10];
-        assert!(matches!(
-            umeyama(&same, &same, true),
-            Err(AlignError::Degenerate { .. })
-        ));
+        assert!(matches!(umeyama(&same, &same, true), Err(AlignError::Degenerate { .. })));
         // Collinear points far from the unit scale: the relative rank test must catch them.
-        let line: Vec<_> = (0..10)
-            .map(|i| Point3::new(1e4 + 7.0 * i as f64, 3e4 + 3.0 * i as f64, -2e4))
-            .collect();
+        let line: Vec<_> = (0..10).map(|i| Point3::new(1e4 + 7.0 * i as f64, 3e4 + 3.0 * i as f64, -2e4)).collect();
         let line2: Vec<_> = line.iter().map(|p| truth().transform_point(p)).collect();
-        assert!(matches!(
-            umeyama(&line, &line2, false),
-            Err(AlignError::Degenerate { .. })
-        ));
+        assert!(matches!(umeyama(&line, &line2, false), Err(AlignError::Degenerate { .. })));
         let mut bad = p.clone();
         bad[3].y = f64::NAN;
-        assert_eq!(
-            umeyama(&bad, &p, false),
-            Err(AlignError::NonFinite { index: 3 })
-        );
+        assert_eq!(umeyama(&bad, &p, false), Err(AlignError::NonFinite { index: 3 }));
     }
 
     proptest! {
@@ -362,10 +290,7 @@ mod tests {
     #[test]
     fn transform_pose_matches_point_map() {
         let s = truth();
-        let t = Isometry3::from_parts(
-            Translation3::new(0.3, 0.2, -1.0),
-            so3_exp(&Vector3::new(0.1, 0.2, 0.3)),
-        );
+        let t = Isometry3::from_parts(Translation3::new(0.3, 0.2, -1.0), so3_exp(&Vector3::new(0.1, 0.2, 0.3)));
         let mapped = s.transform_pose(&t);
         let p = Point3::from(t.translation.vector);
         assert!((mapped.translation.vector - s.transform_point(&p).coords).norm() < 1e-12);

@@ -27,20 +27,13 @@ pub enum ConfigError {
     #[error("{path}: {message}")]
     Parse { path: PathBuf, message: String },
     #[error("{path}: {key}: {reason}")]
-    Invalid {
-        path: PathBuf,
-        key: String,
-        reason: String,
-    },
+    Invalid { path: PathBuf, key: String, reason: String },
 }
 
 /// Reads and parses a TOML file, then runs the type's own checks.
 pub fn load<T: for<'de> Deserialize<'de> + Validate>(path: impl AsRef<Path>) -> Result<T, ConfigError> {
     let path = path.as_ref();
-    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.to_path_buf(), source })?;
     parse(&text, path)
 }
 
@@ -50,11 +43,7 @@ pub fn parse<T: for<'de> Deserialize<'de> + Validate>(text: &str, origin: &Path)
         path: origin.to_path_buf(),
         message: e.to_string().trim_end().to_string(),
     })?;
-    value.validate().map_err(|(key, reason)| ConfigError::Invalid {
-        path: origin.to_path_buf(),
-        key,
-        reason,
-    })?;
+    value.validate().map_err(|(key, reason)| ConfigError::Invalid { path: origin.to_path_buf(), key, reason })?;
     Ok(value)
 }
 
@@ -79,18 +68,12 @@ pub struct PoseConfig {
 
 impl PoseConfig {
     pub fn identity() -> Self {
-        Self {
-            translation: [0.0; 3],
-            rotation: [0.0, 0.0, 0.0, 1.0],
-        }
+        Self { translation: [0.0; 3], rotation: [0.0, 0.0, 0.0, 1.0] }
     }
 
     pub fn from_isometry(t: &Isometry3<f64>) -> Self {
         let q = t.rotation.quaternion();
-        Self {
-            translation: [t.translation.x, t.translation.y, t.translation.z],
-            rotation: [q.i, q.j, q.k, q.w],
-        }
+        Self { translation: [t.translation.x, t.translation.y, t.translation.z], rotation: [q.i, q.j, q.k, q.w] }
     }
 
     pub fn to_isometry(&self) -> Isometry3<f64> {
@@ -130,11 +113,7 @@ impl CameraIntrinsics {
             &format!("{key}.fx"),
             "focal lengths must be positive",
         )?;
-        check(
-            self.cx.is_finite() && self.cy.is_finite(),
-            &format!("{key}.cx"),
-            "principal point must be finite",
-        )
+        check(self.cx.is_finite() && self.cy.is_finite(), &format!("{key}.cx"), "principal point must be finite")
     }
 
     /// Horizontal field of view in radians.
@@ -192,11 +171,7 @@ impl MicArrayConfig {
 
     fn validate(&self, key: &str) -> Result<(), (String, String)> {
         check(self.sample_rate > 0, &format!("{key}.sample_rate"), "must be positive")?;
-        check(
-            self.positions.len() >= 2,
-            &format!("{key}.positions"),
-            "need at least 2 microphones",
-        )?;
+        check(self.positions.len() >= 2, &format!("{key}.positions"), "need at least 2 microphones")?;
         check(
             self.positions.iter().flatten().all(|v| v.is_finite()),
             &format!("{key}.positions"),
@@ -216,11 +191,7 @@ impl MicArrayConfig {
                 check(!seen[c], &format!("{key}.channels"), format!("microphone {c} listed twice"))?;
                 seen[c] = true;
             }
-            check(
-                self.channels.len() == m,
-                &format!("{key}.channels"),
-                "must list every microphone once",
-            )?;
+            check(self.channels.len() == m, &format!("{key}.channels"), "must list every microphone once")?;
         }
         Ok(())
     }
@@ -426,9 +397,8 @@ mod tests {
 
     #[test]
     fn unknown_key_is_named() {
-        let text = std::fs::read_to_string(repo_file("configs/azure_kinect.toml"))
-            .unwrap()
-            .replace("fx =", "focal_x =");
+        let text =
+            std::fs::read_to_string(repo_file("configs/azure_kinect.toml")).unwrap().replace("fx =", "focal_x =");
         let e = parse::<DeviceConfig>(&text, Path::new("dev.toml")).unwrap_err().to_string();
         assert!(e.contains("focal_x") && e.contains("dev.toml"), "{e}");
     }

@@ -17,9 +17,7 @@ pub fn data_root() -> Option<PathBuf> {
         return p.is_dir().then_some(p);
     }
     let cwd = std::env::current_dir().ok()?;
-    cwd.ancestors()
-        .map(|a| a.join("shared").join("data"))
-        .find(|p| p.is_dir())
+    cwd.ancestors().map(|a| a.join("shared").join("data")).find(|p| p.is_dir())
 }
 
 /// Path of `rel` under the data root, if it exists. Tests call this and skip, with a message naming

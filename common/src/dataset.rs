@@ -76,11 +76,7 @@ pub enum DatasetError {
     Trajectory(#[from] TumError),
     /// A malformed line of a text file (image lists, `audio.txt`, `sources.csv`, 7-Scenes matrices).
     #[error("{}:{line}: {reason}", path.display())]
-    Line {
-        path: PathBuf,
-        line: usize,
-        reason: String,
-    },
+    Line { path: PathBuf, line: usize, reason: String },
     #[error("{}: missing ({reason})", path.display())]
     MissingFile { path: PathBuf, reason: String },
     /// An image that cannot be decoded or has the wrong type or size.
@@ -117,18 +113,13 @@ pub struct FrameRange {
 impl FrameRange {
     /// The half-open range `start..end`.
     pub fn new(range: Range<usize>) -> Self {
-        Self {
-            start: range.start,
-            end: Some(range.end),
-        }
+        Self { start: range.start, end: Some(range.end) }
     }
 
     fn resolve(&self, len: usize) -> Result<Range<usize>, String> {
         let end = self.end.unwrap_or(len);
         if end > len {
-            return Err(format!(
-                "frame range ends at {end} but the sequence has {len} frames"
-            ));
+            return Err(format!("frame range ends at {end} but the sequence has {len} frames"));
         }
         if self.start >= end {
             return Err(format!("frame range {}..{end} is empty", self.start));
@@ -172,11 +163,7 @@ pub struct OpenOptions {
 
 impl Default for OpenOptions {
     fn default() -> Self {
-        Self {
-            max_dt: DEFAULT_MAX_DT,
-            frames: None,
-            robot_id: None,
-        }
+        Self { max_dt: DEFAULT_MAX_DT, frames: None, robot_id: None }
     }
 }
 
@@ -209,20 +196,12 @@ pub struct DepthImage {
 impl DepthImage {
     /// An image without any measurement.
     pub fn new(width: u32, height: u32) -> Self {
-        Self {
-            width,
-            height,
-            data: vec![0.0; width as usize * height as usize],
-        }
+        Self { width, height, data: vec![0.0; width as usize * height as usize] }
     }
 
     /// Wraps row-major metres; `None` if the length is not `width * height`.
     pub fn from_vec(width: u32, height: u32, data: Vec<f32>) -> Option<Self> {
-        (data.len() == width as usize * height as usize).then_some(Self {
-            width,
-            height,
-            data,
-        })
+        (data.len() == width as usize * height as usize).then_some(Self { width, height, data })
     }
 
     /// Depth at column `x`, row `y` (panics outside the image, like slice indexing).
@@ -246,19 +225,9 @@ impl DepthImage {
         let data = raw
             .as_raw()
             .iter()
-            .map(|&r| {
-                if r == 0 || Some(r) == invalid {
-                    0.0
-                } else {
-                    (r as f64 * inv) as f32
-                }
-            })
+            .map(|&r| if r == 0 || Some(r) == invalid { 0.0 } else { (r as f64 * inv) as f32 })
             .collect();
-        Self {
-            width: raw.width(),
-            height: raw.height(),
-            data,
-        }
+        Self { width: raw.width(), height: raw.height(), data }
     }
 
     /// Quantises to raw units, `round(metres * scale)`. Values without a representation (non-finite, not
@@ -269,16 +238,11 @@ impl DepthImage {
             .iter()
             .map(|&m| {
                 let r = (m as f64 * scale).round();
-                if r.is_finite() && r >= 1.0 && r <= u16::MAX as f64 {
-                    r as u16
-                } else {
-                    0
-                }
+                if r.is_finite() && r >= 1.0 && r <= u16::MAX as f64 { r as u16 } else { 0 }
             })
             .collect();
         // Lengths match by construction of DepthImage.
-        image_io::Depth16::from_raw(self.width, self.height, raw)
-            .unwrap_or_else(|| image_io::Depth16::new(0, 0))
+        image_io::Depth16::from_raw(self.width, self.height, raw).unwrap_or_else(|| image_io::Depth16::new(0, 0))
     }
 }
 
@@ -380,18 +344,12 @@ impl Dataset {
         if let Some(range) = &options.frames {
             let r = range
                 .resolve(ds.sequence_len)
-                .map_err(|reason| DatasetError::Layout {
-                    dir: dir.to_path_buf(),
-                    reason,
-                })?;
+                .map_err(|reason| DatasetError::Layout { dir: dir.to_path_buf(), reason })?;
             ds.frames = ds.frames.drain(r).collect();
         }
         if let Some(id) = &options.robot_id {
             if !config::is_valid_id(id) {
-                return Err(DatasetError::Layout {
-                    dir: dir.to_path_buf(),
-                    reason: format!("bad robot id {id:?}"),
-                });
+                return Err(DatasetError::Layout { dir: dir.to_path_buf(), reason: format!("bad robot id {id:?}") });
             }
             ds.calibration.robot.id = id.clone();
         }
@@ -401,10 +359,7 @@ impl Dataset {
     /// Which layout `dir` holds, or an error saying what was looked for.
     pub fn detect(dir: &Path) -> Result<Layout, DatasetError> {
         if !dir.is_dir() {
-            return Err(DatasetError::Layout {
-                dir: dir.to_path_buf(),
-                reason: "not a directory".into(),
-            });
+            return Err(DatasetError::Layout { dir: dir.to_path_buf(), reason: "not a directory".into() });
         }
         if dir.join(CALIBRATION_FILE).is_file() {
             return Ok(Layout::AcousticFusion);
@@ -413,9 +368,7 @@ impl Dataset {
             return Ok(Layout::SevenScenes);
         }
         let hint = if dir.join(RGB_LIST).is_file() {
-            format!(
-                "{RGB_LIST} found but no {CALIBRATION_FILE}: add one (see configs/) to replay this folder"
-            )
+            format!("{RGB_LIST} found but no {CALIBRATION_FILE}: add one (see configs/) to replay this folder")
         } else {
             format!(
                 "not a dataset: no {CALIBRATION_FILE} (AcousticFusion layout) and no {} with \
@@ -423,10 +376,7 @@ impl Dataset {
                 seven_scenes::INTRINSICS
             )
         };
-        Err(DatasetError::Layout {
-            dir: dir.to_path_buf(),
-            reason: hint,
-        })
+        Err(DatasetError::Layout { dir: dir.to_path_buf(), reason: hint })
     }
 
     fn open_native(dir: &Path, max_dt: f64) -> Result<Self, DatasetError> {
@@ -434,27 +384,18 @@ impl Dataset {
         let rgb = text::read_list(dir, RGB_LIST)?;
         let depth = text::read_list(dir, DEPTH_LIST)?;
         if rgb.is_empty() {
-            return Err(DatasetError::Invalid {
-                path: dir.join(RGB_LIST),
-                reason: "lists no images".into(),
-            });
+            return Err(DatasetError::Invalid { path: dir.join(RGB_LIST), reason: "lists no images".into() });
         }
         let stamps = |l: &[text::ListEntry]| l.iter().map(|e| e.stamp).collect::<Vec<_>>();
         let pairs = associate_unique(&stamps(&rgb), &stamps(&depth), max_dt);
         if pairs.is_empty() {
             return Err(DatasetError::Invalid {
                 path: dir.join(DEPTH_LIST),
-                reason: format!(
-                    "no depth image within {max_dt} s of any colour image in {RGB_LIST}"
-                ),
+                reason: format!("no depth image within {max_dt} s of any colour image in {RGB_LIST}"),
             });
         }
         let gt_path = dir.join(GROUND_TRUTH_FILE);
-        let gt = if gt_path.is_file() {
-            Some(tum::read_tum(&gt_path)?)
-        } else {
-            None
-        };
+        let gt = if gt_path.is_file() { Some(tum::read_tum(&gt_path)?) } else { None };
         let mut frames: Vec<FrameInfo> = pairs
             .iter()
             .enumerate()
@@ -477,10 +418,7 @@ impl Dataset {
         let audio = read_audio(dir, &calibration)?;
         let sources_path = dir.join(SOURCES_FILE);
         let sources = if sources_path.is_file() {
-            Some(text::parse_sources(
-                &text::read_text(&sources_path)?,
-                &sources_path,
-            )?)
+            Some(text::parse_sources(&text::read_text(&sources_path)?, &sources_path)?)
         } else {
             None
         };
@@ -533,19 +471,13 @@ impl Dataset {
     }
 
     pub fn frame_info(&self, i: usize) -> Result<&FrameInfo, DatasetError> {
-        self.frames.get(i).ok_or(DatasetError::FrameIndex {
-            index: i,
-            len: self.frames.len(),
-        })
+        self.frames.get(i).ok_or(DatasetError::FrameIndex { index: i, len: self.frames.len() })
     }
 
     /// Decodes selected frame `i` (0-based within the selection), checking image types and sizes.
     pub fn frame(&self, i: usize) -> Result<RgbdFrame, DatasetError> {
         let info = self.frame_info(i)?;
-        let size = (
-            self.calibration.camera.width,
-            self.calibration.camera.height,
-        );
+        let size = (self.calibration.camera.width, self.calibration.camera.height);
         let rgb = image_io::load_rgb(&info.rgb_path, size)?;
         let raw = image_io::load_depth_raw(&info.depth_path, size)?;
         Ok(RgbdFrame {
@@ -560,10 +492,7 @@ impl Dataset {
 
     /// Ground-truth mask of selected frame `i` (255 = dynamic object), if the dataset has one for it.
     pub fn mask(&self, i: usize) -> Result<Option<GrayImage>, DatasetError> {
-        let size = (
-            self.calibration.camera.width,
-            self.calibration.camera.height,
-        );
+        let size = (self.calibration.camera.width, self.calibration.camera.height);
         match &self.frame_info(i)?.mask_path {
             Some(p) => image_io::load_mask(p, size).map(Some),
             None => Ok(None),
@@ -679,25 +608,16 @@ fn read_audio(dir: &Path, calibration: &Calibration) -> Result<Option<AudioTrack
             });
         }
         (false, true) => {
-            return Err(DatasetError::MissingFile {
-                path: wav,
-                reason: format!("{AUDIO_START_FILE} exists"),
-            });
+            return Err(DatasetError::MissingFile { path: wav, reason: format!("{AUDIO_START_FILE} exists") });
         }
         (true, true) => {}
     }
-    let invalid = |reason: String| DatasetError::Invalid {
-        path: wav.clone(),
-        reason,
-    };
+    let invalid = |reason: String| DatasetError::Invalid { path: wav.clone(), reason };
     let Some(mics) = &calibration.microphones else {
-        return Err(invalid(format!(
-            "audio present but {CALIBRATION_FILE} has no [microphones]"
-        )));
+        return Err(invalid(format!("audio present but {CALIBRATION_FILE} has no [microphones]")));
     };
     let start = text::parse_audio_start(&text::read_text(&start_path)?, &start_path)?;
-    let reader = hound::WavReader::open(&wav)
-        .map_err(|e| invalid(format!("cannot read WAV header: {e}")))?;
+    let reader = hound::WavReader::open(&wav).map_err(|e| invalid(format!("cannot read WAV header: {e}")))?;
     let spec = reader.spec();
     if spec.channels as usize != mics.positions.len() {
         return Err(invalid(format!(
@@ -751,11 +671,7 @@ impl Fleet {
     /// folder has no robot identity of its own, so it takes the fleet's.
     pub fn open_with(path: impl AsRef<Path>, max_dt: f64) -> Result<Self, DatasetError> {
         let path = path.as_ref();
-        let file = if path.is_dir() {
-            path.join(FLEET_FILE)
-        } else {
-            path.to_path_buf()
-        };
+        let file = if path.is_dir() { path.join(FLEET_FILE) } else { path.to_path_buf() };
         let root = file.parent().map(Path::to_path_buf).unwrap_or_default();
         let config: FleetConfig = config::load(&file)?;
         let mut robots = Vec::with_capacity(config.robots.len());
@@ -763,17 +679,10 @@ impl Fleet {
             let Some(folder) = &robot.folder else {
                 return Err(DatasetError::Invalid {
                     path: file.clone(),
-                    reason: format!(
-                        "robot[{i}] ({}) has no folder: replay needs its dataset",
-                        robot.id
-                    ),
+                    reason: format!("robot[{i}] ({}) has no folder: replay needs its dataset", robot.id),
                 });
             };
-            let options = OpenOptions {
-                max_dt,
-                frames: None,
-                robot_id: None,
-            };
+            let options = OpenOptions { max_dt, frames: None, robot_id: None };
             let mut dataset = Dataset::open_with(root.join(folder), &options)?;
             match dataset.layout {
                 Layout::SevenScenes => {
@@ -796,25 +705,14 @@ impl Fleet {
                     if let Some(m) = mismatch {
                         return Err(DatasetError::Invalid {
                             path: dataset.dir.join(CALIBRATION_FILE),
-                            reason: format!(
-                                "{m} disagrees with robot[{i}] ({}) of {}",
-                                robot.id,
-                                file.display()
-                            ),
+                            reason: format!("{m} disagrees with robot[{i}] ({}) of {}", robot.id, file.display()),
                         });
                     }
                 }
             }
-            robots.push(FleetMember {
-                robot: robot.clone(),
-                dataset,
-            });
+            robots.push(FleetMember { robot: robot.clone(), dataset });
         }
-        Ok(Self {
-            root,
-            config,
-            robots,
-        })
+        Ok(Self { root, config, robots })
     }
 }
 
@@ -825,29 +723,12 @@ mod tests {
 
     #[test]
     fn frame_ranges_parse_inclusive() {
-        assert_eq!(
-            "0-499".parse::<FrameRange>().unwrap(),
-            FrameRange::new(0..500)
-        );
-        assert_eq!(
-            "250-".parse::<FrameRange>().unwrap(),
-            FrameRange {
-                start: 250,
-                end: None
-            }
-        );
+        assert_eq!("0-499".parse::<FrameRange>().unwrap(), FrameRange::new(0..500));
+        assert_eq!("250-".parse::<FrameRange>().unwrap(), FrameRange { start: 250, end: None });
         assert!("5-4".parse::<FrameRange>().is_err());
         assert!("x-4".parse::<FrameRange>().is_err());
         assert!("7".parse::<FrameRange>().is_err());
-        assert_eq!(
-            FrameRange {
-                start: 250,
-                end: None
-            }
-            .resolve(500)
-            .unwrap(),
-            250..500
-        );
+        assert_eq!(FrameRange { start: 250, end: None }.resolve(500).unwrap(), 250..500);
         assert!(FrameRange::new(0..501).resolve(500).is_err());
         assert!(FrameRange::new(500..500).resolve(500).is_err());
     }
@@ -866,12 +747,8 @@ mod tests {
 
     #[test]
     fn ground_truth_is_interpolated_inside_dense_streams_only() {
-        let pose = |x: f64| {
-            Isometry3::from_parts(Translation3::new(x, 0.0, 0.0), UnitQuaternion::identity())
-        };
-        let gt =
-            Trajectory::from_parts(vec![0.0, 0.01, 0.5], vec![pose(0.0), pose(1.0), pose(5.0)])
-                .unwrap();
+        let pose = |x: f64| Isometry3::from_parts(Translation3::new(x, 0.0, 0.0), UnitQuaternion::identity());
+        let gt = Trajectory::from_parts(vec![0.0, 0.01, 0.5], vec![pose(0.0), pose(1.0), pose(5.0)]).unwrap();
         let at = |t| pose_at(&gt, t, 0.02).map(|p| p.translation.x);
         assert_eq!(at(0.01), Some(1.0));
         assert!((at(0.0025).unwrap() - 0.25).abs() < 1e-12);
@@ -890,9 +767,6 @@ mod tests {
         let back = DepthImage::from_raw(&raw, 1000.0, None);
         assert_eq!(back.data, vec![1.235, 0.0, 0.0, 0.0, 0.0]);
         let r65535 = image_io::Depth16::from_raw(2, 1, vec![65535, 500]).unwrap();
-        assert_eq!(
-            DepthImage::from_raw(&r65535, 1000.0, Some(u16::MAX)).data,
-            vec![0.0, 0.5]
-        );
+        assert_eq!(DepthImage::from_raw(&r65535, 1000.0, Some(u16::MAX)).data, vec![0.0, 0.5]);
     }
 }

@@ -19,8 +19,7 @@ use std::io::{self, Write};
 use std::path::{Path, PathBuf};
 
 use nalgebra::{
-    Isometry2, Isometry3, Matrix3, Matrix6, Quaternion, SMatrix, Translation3, UnitComplex,
-    UnitQuaternion, Vector2,
+    Isometry2, Isometry3, Matrix3, Matrix6, Quaternion, SMatrix, Translation3, UnitComplex, UnitQuaternion, Vector2,
 };
 
 /// Tag of a 3D vertex.
@@ -37,23 +36,12 @@ pub const TAG_FIX: &str = "FIX";
 /// What is wrong with one line of a g2o file.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum LineError {
-    #[error(
-        "unknown tag {0:?} (supported: VERTEX_SE3:QUAT, EDGE_SE3:QUAT, VERTEX_SE2, EDGE_SE2, FIX)"
-    )]
+    #[error("unknown tag {0:?} (supported: VERTEX_SE3:QUAT, EDGE_SE3:QUAT, VERTEX_SE2, EDGE_SE2, FIX)")]
     UnknownTag(String),
     #[error("{tag} needs {expected} values after the tag, found {found}")]
-    FieldCount {
-        tag: &'static str,
-        expected: usize,
-        found: usize,
-    },
+    FieldCount { tag: &'static str, expected: usize, found: usize },
     #[error("{tag}: value {index} ({text:?}) is not {what}")]
-    BadValue {
-        tag: &'static str,
-        index: usize,
-        text: String,
-        what: &'static str,
-    },
+    BadValue { tag: &'static str, index: usize, text: String, what: &'static str },
     #[error("{tag}: quaternion has (near) zero norm")]
     ZeroQuaternion { tag: &'static str },
     #[error("{tag}: information matrix is not positive definite")]
@@ -65,11 +53,7 @@ pub enum LineError {
     #[error("refers to vertex {0}, which is never declared")]
     Dangling(u64),
     #[error("{tag} refers to vertex {id}, which is declared as a {vertex_tag}")]
-    KindMismatch {
-        tag: &'static str,
-        id: u64,
-        vertex_tag: &'static str,
-    },
+    KindMismatch { tag: &'static str, id: u64, vertex_tag: &'static str },
 }
 
 /// Error reading or writing a g2o file.
@@ -78,17 +62,11 @@ pub enum G2oError {
     #[error("{}: {source}", path.display())]
     Io { path: PathBuf, source: io::Error },
     #[error("{}line {line}: {kind}", file_prefix(file))]
-    Line {
-        file: Option<PathBuf>,
-        line: usize,
-        kind: LineError,
-    },
+    Line { file: Option<PathBuf>, line: usize, kind: LineError },
 }
 
 fn file_prefix(file: &Option<PathBuf>) -> String {
-    file.as_ref()
-        .map(|p| format!("{}: ", p.display()))
-        .unwrap_or_default()
+    file.as_ref().map(|p| format!("{}: ", p.display())).unwrap_or_default()
 }
 
 impl G2oError {
@@ -103,26 +81,14 @@ impl G2oError {
     /// Attaches a file name to a content error (parsing works on text and does not know it).
     pub fn in_file(self, path: &Path) -> Self {
         match self {
-            G2oError::Line {
-                file: None,
-                line,
-                kind,
-            } => G2oError::Line {
-                file: Some(path.to_path_buf()),
-                line,
-                kind,
-            },
+            G2oError::Line { file: None, line, kind } => G2oError::Line { file: Some(path.to_path_buf()), line, kind },
             other => other,
         }
     }
 }
 
 fn line_err(line: usize, kind: LineError) -> G2oError {
-    G2oError::Line {
-        file: None,
-        line,
-        kind,
-    }
+    G2oError::Line { file: None, line, kind }
 }
 
 /// Pose of a vertex, `T_world_vertex`.
@@ -146,14 +112,8 @@ impl Pose {
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[allow(clippy::large_enum_variant)] // plain values, read once per line; boxing would only add allocations
 pub enum Measurement {
-    Se2 {
-        t_from_to: Isometry2<f64>,
-        information: Matrix3<f64>,
-    },
-    Se3 {
-        t_from_to: Isometry3<f64>,
-        information: Matrix6<f64>,
-    },
+    Se2 { t_from_to: Isometry2<f64>, information: Matrix3<f64> },
+    Se3 { t_from_to: Isometry3<f64>, information: Matrix6<f64> },
 }
 
 impl Measurement {
@@ -212,11 +172,7 @@ struct Fields<'a> {
 impl<'a> Fields<'a> {
     fn new(tag: &'static str, values: Vec<&'a str>, expected: usize) -> Result<Self, LineError> {
         if values.len() != expected {
-            return Err(LineError::FieldCount {
-                tag,
-                expected,
-                found: values.len(),
-            });
+            return Err(LineError::FieldCount { tag, expected, found: values.len() });
         }
         Ok(Self { tag, values })
     }
@@ -245,12 +201,7 @@ impl<'a> Fields<'a> {
     }
 
     fn quaternion(&self, first: usize) -> Result<UnitQuaternion<f64>, LineError> {
-        let (x, y, z, w) = (
-            self.num(first)?,
-            self.num(first + 1)?,
-            self.num(first + 2)?,
-            self.num(first + 3)?,
-        );
+        let (x, y, z, w) = (self.num(first)?, self.num(first + 1)?, self.num(first + 2)?, self.num(first + 3)?);
         let q = Quaternion::new(w, x, y, z);
         let norm = q.norm();
         if norm < 1e-9 {
@@ -313,33 +264,21 @@ fn parse_statement(tag: &str, values: Vec<&str>) -> Result<Statement, LineError>
         }
         TAG_EDGE_SE3 => {
             let f = Fields::new(TAG_EDGE_SE3, values, 2 + 7 + 21)?;
-            let m = Measurement::Se3 {
-                t_from_to: f.isometry3(2)?,
-                information: f.information::<6>(9)?,
-            };
+            let m = Measurement::Se3 { t_from_to: f.isometry3(2)?, information: f.information::<6>(9)? };
             Ok(Statement::Edge(f.id(0)?, f.id(1)?, m))
         }
         TAG_EDGE_SE2 => {
             let f = Fields::new(TAG_EDGE_SE2, values, 2 + 3 + 6)?;
-            let m = Measurement::Se2 {
-                t_from_to: f.isometry2(2)?,
-                information: f.information::<3>(5)?,
-            };
+            let m = Measurement::Se2 { t_from_to: f.isometry2(2)?, information: f.information::<3>(5)? };
             Ok(Statement::Edge(f.id(0)?, f.id(1)?, m))
         }
         TAG_FIX => {
             if values.is_empty() {
-                return Err(LineError::FieldCount {
-                    tag: TAG_FIX,
-                    expected: 1,
-                    found: 0,
-                });
+                return Err(LineError::FieldCount { tag: TAG_FIX, expected: 1, found: 0 });
             }
             let n = values.len();
             let f = Fields::new(TAG_FIX, values, n)?;
-            Ok(Statement::Fix(
-                (0..n).map(|i| f.id(i)).collect::<Result<_, _>>()?,
-            ))
+            Ok(Statement::Fix((0..n).map(|i| f.id(i)).collect::<Result<_, _>>()?))
         }
         other => Err(LineError::UnknownTag(other.to_string())),
     }
@@ -360,35 +299,18 @@ impl G2oGraph {
             match parse_statement(tag, tokens.collect()).map_err(|k| line_err(line, k))? {
                 Statement::Vertex(id, pose) => {
                     if let Some(&first) = first_line.get(&id) {
-                        return Err(line_err(
-                            line,
-                            LineError::DuplicateVertex {
-                                id,
-                                first_line: first,
-                            },
-                        ));
+                        return Err(line_err(line, LineError::DuplicateVertex { id, first_line: first }));
                     }
                     first_line.insert(id, line);
-                    graph.vertices.push(Vertex {
-                        id,
-                        t_world_vertex: pose,
-                        line,
-                    });
+                    graph.vertices.push(Vertex { id, t_world_vertex: pose, line });
                 }
                 Statement::Edge(from, to, measurement) => {
                     if from == to {
                         return Err(line_err(line, LineError::SelfEdge(from)));
                     }
-                    graph.edges.push(Edge {
-                        from,
-                        to,
-                        measurement,
-                        line,
-                    });
+                    graph.edges.push(Edge { from, to, measurement, line });
                 }
-                Statement::Fix(ids) => graph
-                    .fixed
-                    .extend(ids.into_iter().map(|id| Fixed { id, line })),
+                Statement::Fix(ids) => graph.fixed.extend(ids.into_iter().map(|id| Fixed { id, line })),
             }
         }
         Ok(graph)
@@ -396,10 +318,7 @@ impl G2oGraph {
 
     /// Reads and checks a file: [`G2oGraph::parse`] plus [`G2oGraph::check_references`]; errors name the file.
     pub fn read(path: &Path) -> Result<Self, G2oError> {
-        let text = std::fs::read_to_string(path).map_err(|source| G2oError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = std::fs::read_to_string(path).map_err(|source| G2oError::Io { path: path.to_path_buf(), source })?;
         let graph = Self::parse(&text).map_err(|e| e.in_file(path))?;
         graph.check_references().map_err(|e| e.in_file(path))?;
         Ok(graph)
@@ -412,11 +331,7 @@ impl G2oGraph {
         if self.vertices.is_empty() {
             return Ok(());
         }
-        let kinds: HashMap<u64, &'static str> = self
-            .vertices
-            .iter()
-            .map(|v| (v.id, v.t_world_vertex.tag()))
-            .collect();
+        let kinds: HashMap<u64, &'static str> = self.vertices.iter().map(|v| (v.id, v.t_world_vertex.tag())).collect();
         for e in &self.edges {
             for id in [e.from, e.to] {
                 match kinds.get(&id) {
@@ -424,11 +339,7 @@ impl G2oGraph {
                     Some(&vertex_tag) if vertex_tag != e.measurement.vertex_tag() => {
                         return Err(line_err(
                             e.line,
-                            LineError::KindMismatch {
-                                tag: e.measurement.tag(),
-                                id,
-                                vertex_tag,
-                            },
+                            LineError::KindMismatch { tag: e.measurement.tag(), id, vertex_tag },
                         ));
                     }
                     Some(_) => {}
@@ -447,28 +358,16 @@ impl G2oGraph {
     /// shortest representation that reads back to the same `f64`.
     pub fn write<W: Write>(&self, mut w: W) -> io::Result<()> {
         for v in &self.vertices {
-            writeln!(
-                w,
-                "{} {} {}",
-                v.t_world_vertex.tag(),
-                v.id,
-                PoseText(&v.t_world_vertex)
-            )?;
+            writeln!(w, "{} {} {}", v.t_world_vertex.tag(), v.id, PoseText(&v.t_world_vertex))?;
         }
         for e in &self.edges {
             write!(w, "{} {} {} ", e.measurement.tag(), e.from, e.to)?;
             match &e.measurement {
-                Measurement::Se2 {
-                    t_from_to,
-                    information,
-                } => {
+                Measurement::Se2 { t_from_to, information } => {
                     write!(w, "{}", PoseText(&Pose::Se2(*t_from_to)))?;
                     write_upper(&mut w, information)?;
                 }
-                Measurement::Se3 {
-                    t_from_to,
-                    information,
-                } => {
+                Measurement::Se3 { t_from_to, information } => {
                     write!(w, "{}", PoseText(&Pose::Se3(*t_from_to)))?;
                     write_upper(&mut w, information)?;
                 }
@@ -487,10 +386,7 @@ impl G2oGraph {
 
     /// Writes the graph to a file (see [`G2oGraph::write`]).
     pub fn write_file(&self, path: &Path) -> Result<(), G2oError> {
-        let io_err = |source| G2oError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
+        let io_err = |source| G2oError::Io { path: path.to_path_buf(), source };
         let file = std::fs::File::create(path).map_err(io_err)?;
         let mut w = io::BufWriter::new(file);
         self.write(&mut w).map_err(io_err)?;
@@ -512,13 +408,7 @@ struct PoseText<'a>(&'a Pose);
 impl fmt::Display for PoseText<'_> {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self.0 {
-            Pose::Se2(p) => write!(
-                f,
-                "{} {} {}",
-                p.translation.x,
-                p.translation.y,
-                p.rotation.angle()
-            ),
+            Pose::Se2(p) => write!(f, "{} {} {}", p.translation.x, p.translation.y, p.rotation.angle()),
             Pose::Se3(p) => {
                 let (t, q) = (&p.translation, p.rotation.quaternion());
                 write!(f, "{} {} {} {} {} {} {}", t.x, t.y, t.z, q.i, q.j, q.k, q.w)
@@ -556,18 +446,10 @@ mod tests {
         assert_eq!(g.fixed, vec![Fixed { id: 0, line: 8 }]);
         assert_eq!(g.vertices[2].id, 7061644215716937730);
         assert_eq!(g.vertices[2].line, 5);
-        let Pose::Se3(p) = g.vertices[2].t_world_vertex else {
-            panic!("not SE3")
-        };
+        let Pose::Se3(p) = g.vertices[2].t_world_vertex else { panic!("not SE3") };
         assert_eq!(p.translation.vector, Vector3::new(1.0, 2.0, 3.0));
         assert!((p.rotation.quaternion().norm() - 1.0).abs() < 1e-15);
-        let Measurement::Se3 {
-            information,
-            t_from_to,
-        } = g.edges[0].measurement
-        else {
-            panic!("not SE3")
-        };
+        let Measurement::Se3 { information, t_from_to } = g.edges[0].measurement else { panic!("not SE3") };
         // Upper triangle row by row, mirrored: (0,1)=1, (1,2)=2, (3,4)=4, (4,5)=5.
         assert_eq!(information[(0, 0)], 10000.0);
         assert_eq!(information[(1, 0)], 1.0);
@@ -581,71 +463,39 @@ mod tests {
 
     #[test]
     fn reads_se2_with_g2o_information_order() {
-        let text =
-            "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0.5 -0.3\nEDGE_SE2 0 1 1 0.5 -0.3 11 1 2 22 3 33\n";
+        let text = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0.5 -0.3\nEDGE_SE2 0 1 1 0.5 -0.3 11 1 2 22 3 33\n";
         let g = G2oGraph::parse(text).unwrap();
-        let Measurement::Se2 {
-            information,
-            t_from_to,
-        } = g.edges[0].measurement
-        else {
-            panic!("not SE2")
-        };
-        assert_eq!(
-            information,
-            Matrix3::new(11.0, 1.0, 2.0, 1.0, 22.0, 3.0, 2.0, 3.0, 33.0)
-        );
+        let Measurement::Se2 { information, t_from_to } = g.edges[0].measurement else { panic!("not SE2") };
+        assert_eq!(information, Matrix3::new(11.0, 1.0, 2.0, 1.0, 22.0, 3.0, 2.0, 3.0, 33.0));
         assert!((t_from_to.rotation.angle() + 0.3).abs() < 1e-15);
     }
 
     fn assert_same(a: &G2oGraph, b: &G2oGraph) {
         assert_eq!(a.vertices.len(), b.vertices.len());
         assert_eq!(a.edges.len(), b.edges.len());
-        assert_eq!(
-            a.fixed.iter().map(|f| f.id).collect::<Vec<_>>(),
-            b.fixed.iter().map(|f| f.id).collect::<Vec<_>>()
-        );
+        assert_eq!(a.fixed.iter().map(|f| f.id).collect::<Vec<_>>(), b.fixed.iter().map(|f| f.id).collect::<Vec<_>>());
         let close = |x: &Pose, y: &Pose| match (x, y) {
-            (Pose::Se3(p), Pose::Se3(q)) => {
-                (p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-15
-            }
-            (Pose::Se2(p), Pose::Se2(q)) => {
-                (p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-15
-            }
+            (Pose::Se3(p), Pose::Se3(q)) => (p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-15,
+            (Pose::Se2(p), Pose::Se2(q)) => (p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-15,
             _ => false,
         };
         for (v, w) in a.vertices.iter().zip(&b.vertices) {
             assert_eq!(v.id, w.id);
-            assert!(
-                close(&v.t_world_vertex, &w.t_world_vertex),
-                "{v:?} vs {w:?}"
-            );
+            assert!(close(&v.t_world_vertex, &w.t_world_vertex), "{v:?} vs {w:?}");
         }
         for (e, f) in a.edges.iter().zip(&b.edges) {
             assert_eq!((e.from, e.to), (f.from, f.to));
             match (&e.measurement, &f.measurement) {
                 (
-                    Measurement::Se3 {
-                        t_from_to: p,
-                        information: i,
-                    },
-                    Measurement::Se3 {
-                        t_from_to: q,
-                        information: j,
-                    },
+                    Measurement::Se3 { t_from_to: p, information: i },
+                    Measurement::Se3 { t_from_to: q, information: j },
                 ) => {
                     assert!(close(&Pose::Se3(*p), &Pose::Se3(*q)));
                     assert_eq!(i, j);
                 }
                 (
-                    Measurement::Se2 {
-                        t_from_to: p,
-                        information: i,
-                    },
-                    Measurement::Se2 {
-                        t_from_to: q,
-                        information: j,
-                    },
+                    Measurement::Se2 { t_from_to: p, information: i },
+                    Measurement::Se2 { t_from_to: q, information: j },
                 ) => {
                     assert!(close(&Pose::Se2(*p), &Pose::Se2(*q)));
                     assert_eq!(i, j);
@@ -676,10 +526,7 @@ mod tests {
             let a = 0.7 * i as f64 - 1.3;
             g.vertices.push(Vertex {
                 id: i,
-                t_world_vertex: Pose::Se2(Isometry2::new(
-                    Vector2::new(i as f64 * 0.3, -1.0 / (i + 1) as f64),
-                    a,
-                )),
+                t_world_vertex: Pose::Se2(Isometry2::new(Vector2::new(i as f64 * 0.3, -1.0 / (i + 1) as f64), a)),
                 line: 0,
             });
         }
@@ -708,9 +555,7 @@ mod tests {
     }
 
     fn error_of(text: &str) -> (usize, LineError) {
-        let err = G2oGraph::parse(text)
-            .and_then(|g| g.check_references().map(|_| g))
-            .unwrap_err();
+        let err = G2oGraph::parse(text).and_then(|g| g.check_references().map(|_| g)).unwrap_err();
         let (line, kind) = err.line_error().expect("content error");
         (line, kind.clone())
     }
@@ -720,14 +565,7 @@ mod tests {
         let ok = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\n";
         let (line, kind) = error_of(&format!("{ok}EDGE_SE2 0 1 1 0 0 1 0 0 1 0\n"));
         assert_eq!(line, 3);
-        assert_eq!(
-            kind,
-            LineError::FieldCount {
-                tag: TAG_EDGE_SE2,
-                expected: 11,
-                found: 10
-            }
-        );
+        assert_eq!(kind, LineError::FieldCount { tag: TAG_EDGE_SE2, expected: 11, found: 10 });
         let (line, kind) = error_of(&format!("{ok}\n\nEDGE_SE2 0 1 1 0 0 1 0 0 1 0 1 7\n"));
         assert_eq!(line, 5);
         assert!(matches!(kind, LineError::FieldCount { found: 12, .. }));
@@ -735,12 +573,7 @@ mod tests {
         assert_eq!(line, 3);
         assert_eq!(
             kind,
-            LineError::BadValue {
-                tag: TAG_EDGE_SE2,
-                index: 4,
-                text: "zero".into(),
-                what: "a finite number"
-            }
+            LineError::BadValue { tag: TAG_EDGE_SE2, index: 4, text: "zero".into(), what: "a finite number" }
         );
         let (line, kind) = error_of("VERTEX_SE2 -4 0 0 0\n");
         assert_eq!(line, 1);
@@ -748,15 +581,7 @@ mod tests {
         let (_, kind) = error_of("VERTEX_SE2 0 0 nan 0\n");
         assert!(matches!(kind, LineError::BadValue { index: 3, .. }));
         let (line, kind) = error_of("VERTEX_SE3:QUAT 0 0 0 0 0 0 0 0\n");
-        assert_eq!(
-            (line, kind),
-            (
-                1,
-                LineError::ZeroQuaternion {
-                    tag: TAG_VERTEX_SE3
-                }
-            )
-        );
+        assert_eq!((line, kind), (1, LineError::ZeroQuaternion { tag: TAG_VERTEX_SE3 }));
         let (line, kind) = error_of("FIX\n");
         assert_eq!(line, 1);
         assert!(matches!(kind, LineError::FieldCount { tag: TAG_FIX, .. }));
@@ -765,71 +590,40 @@ mod tests {
     #[test]
     fn unknown_tags_are_rejected() {
         let (line, kind) = error_of("VERTEX_SE2 0 0 0 0\nPARAMS_SE3OFFSET 0 0 0 0 0 0 0 1\n");
-        assert_eq!(
-            (line, kind),
-            (2, LineError::UnknownTag("PARAMS_SE3OFFSET".into()))
-        );
+        assert_eq!((line, kind), (2, LineError::UnknownTag("PARAMS_SE3OFFSET".into())));
     }
 
     #[test]
     fn information_must_be_positive_definite() {
         let v = "VERTEX_SE3:QUAT 0 0 0 0 0 0 0 1\nVERTEX_SE3:QUAT 1 1 0 0 0 0 0 1\n";
         let bad = [
-            "1 0 0 0 0 0 1 0 0 0 0 1 0 0 0 1 0 0 1 0 0", // singular: last diagonal zero
+            "1 0 0 0 0 0 1 0 0 0 0 1 0 0 0 1 0 0 1 0 0",  // singular: last diagonal zero
             "1 0 0 0 0 0 1 0 0 0 0 1 0 0 0 1 0 0 1 0 -3", // negative diagonal
-            "1 2 0 0 0 0 1 0 0 0 0 1 0 0 0 1 0 0 1 0 1", // indefinite 2x2 block
+            "1 2 0 0 0 0 1 0 0 0 0 1 0 0 0 1 0 0 1 0 1",  // indefinite 2x2 block
         ];
         for info in bad {
             let (line, kind) = error_of(&format!("{v}EDGE_SE3:QUAT 0 1 1 0 0 0 0 0 1 {info}\n"));
-            assert_eq!(
-                (line, kind),
-                (3, LineError::NotPositiveDefinite { tag: TAG_EDGE_SE3 })
-            );
+            assert_eq!((line, kind), (3, LineError::NotPositiveDefinite { tag: TAG_EDGE_SE3 }));
         }
         let (line, kind) = error_of("EDGE_SE2 0 1 1 0 0 1 0 0 -1 0 1\n");
-        assert_eq!(
-            (line, kind),
-            (1, LineError::NotPositiveDefinite { tag: TAG_EDGE_SE2 })
-        );
+        assert_eq!((line, kind), (1, LineError::NotPositiveDefinite { tag: TAG_EDGE_SE2 }));
     }
 
     #[test]
     fn references_are_checked() {
         let v = "VERTEX_SE2 0 0 0 0\nVERTEX_SE2 1 1 0 0\n";
         let e = "1 0 0 1 0 0 1 0 1";
-        assert_eq!(
-            error_of(&format!("{v}EDGE_SE2 0 2 {e}\n")),
-            (3, LineError::Dangling(2))
-        );
-        assert_eq!(
-            error_of(&format!("{v}EDGE_SE2 1 1 {e}\n")),
-            (3, LineError::SelfEdge(1))
-        );
-        assert_eq!(
-            error_of(&format!("{v}FIX 0 5\n")),
-            (3, LineError::Dangling(5))
-        );
+        assert_eq!(error_of(&format!("{v}EDGE_SE2 0 2 {e}\n")), (3, LineError::Dangling(2)));
+        assert_eq!(error_of(&format!("{v}EDGE_SE2 1 1 {e}\n")), (3, LineError::SelfEdge(1)));
+        assert_eq!(error_of(&format!("{v}FIX 0 5\n")), (3, LineError::Dangling(5)));
         assert_eq!(
             error_of(&format!("{v}VERTEX_SE2 1 0 0 0\n")),
-            (
-                3,
-                LineError::DuplicateVertex {
-                    id: 1,
-                    first_line: 2
-                }
-            )
+            (3, LineError::DuplicateVertex { id: 1, first_line: 2 })
         );
         let mixed = format!("{v}VERTEX_SE3:QUAT 2 0 0 0 0 0 0 1\nEDGE_SE2 1 2 {e}\n");
         assert_eq!(
             error_of(&mixed),
-            (
-                4,
-                LineError::KindMismatch {
-                    tag: TAG_EDGE_SE2,
-                    id: 2,
-                    vertex_tag: TAG_VERTEX_SE3
-                }
-            )
+            (4, LineError::KindMismatch { tag: TAG_EDGE_SE2, id: 2, vertex_tag: TAG_VERTEX_SE3 })
         );
         // Edge-only files are fine: the optimiser chains odometry for the initial guess.
         let edges_only = G2oGraph::parse(&format!("EDGE_SE2 0 1 {e}\nEDGE_SE2 1 2 {e}\n")).unwrap();
@@ -844,10 +638,7 @@ mod tests {
         std::fs::write(&path, "VERTEX_SE2 0 0 0 0\nVERTEX_XY 1 0 0\n").unwrap();
         let msg = G2oGraph::read(&path).unwrap_err().to_string();
         std::fs::remove_dir_all(&dir).unwrap();
-        assert!(
-            msg.contains("bad.g2o: line 2: unknown tag \"VERTEX_XY\""),
-            "{msg}"
-        );
+        assert!(msg.contains("bad.g2o: line 2: unknown tag \"VERTEX_XY\""), "{msg}");
         let missing = G2oGraph::read(Path::new("/nonexistent/x.g2o")).unwrap_err();
         assert!(matches!(missing, G2oError::Io { .. }));
     }
@@ -872,10 +663,7 @@ mod tests {
             // Writing and reading back the published graphs changes nothing.
             let mut out = Vec::new();
             g.write(&mut out).unwrap();
-            assert_same(
-                &g,
-                &G2oGraph::parse(std::str::from_utf8(&out).unwrap()).unwrap(),
-            );
+            assert_same(&g, &G2oGraph::parse(std::str::from_utf8(&out).unwrap()).unwrap());
         }
     }
 }

@@ -13,23 +13,15 @@ use std::path::{Path, PathBuf};
 use nalgebra::{Isometry3, Matrix6, Quaternion, Translation3, UnitQuaternion};
 
 /// The header every measurements file must start with.
-pub const HEADER: &str =
-    "robot_src,pose_src,robot_dst,pose_dst,qx,qy,qz,qw,tx,ty,tz,kappa,tau,is_known_inlier,weight";
+pub const HEADER: &str = "robot_src,pose_src,robot_dst,pose_dst,qx,qy,qz,qw,tx,ty,tz,kappa,tau,is_known_inlier,weight";
 
 /// Error reading a Kimera CSV file or folder.
 #[derive(Debug, thiserror::Error)]
 pub enum KimeraError {
     #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     #[error("{}: line {line}: {message}", path.display())]
-    Line {
-        path: PathBuf,
-        line: usize,
-        message: String,
-    },
+    Line { path: PathBuf, line: usize, message: String },
     #[error("{}: no robot*/measurements.csv files", path.display())]
     EmptyFolder { path: PathBuf },
 }
@@ -72,14 +64,7 @@ impl KimeraMeasurement {
         let q = self.t_src_dst.rotation.quaternion();
         let t = &self.t_src_dst.translation;
         let bits = [q.i, q.j, q.k, q.w, t.x, t.y, t.z, self.kappa, self.tau].map(f64::to_bits);
-        (
-            self.robot_src,
-            self.pose_src,
-            self.robot_dst,
-            self.pose_dst,
-            bits,
-            self.is_known_inlier,
-        )
+        (self.robot_src, self.pose_src, self.robot_dst, self.pose_dst, bits, self.is_known_inlier)
     }
 }
 
@@ -97,37 +82,21 @@ struct Row {
 
 fn parse_line(fields: &[&str]) -> Result<Row, String> {
     if fields.len() != 15 {
-        return Err(format!(
-            "expected 15 comma-separated values, found {}",
-            fields.len()
-        ));
+        return Err(format!("expected 15 comma-separated values, found {}", fields.len()));
     }
     let int = |i: usize| -> Result<u64, String> {
-        fields[i].trim().parse::<u64>().map_err(|_| {
-            format!(
-                "column {} ({:?}) is not a non-negative integer",
-                i + 1,
-                fields[i]
-            )
-        })
+        fields[i]
+            .trim()
+            .parse::<u64>()
+            .map_err(|_| format!("column {} ({:?}) is not a non-negative integer", i + 1, fields[i]))
     };
     let robot = |i: usize| -> Result<u32, String> {
-        u32::try_from(int(i)?).map_err(|_| {
-            format!(
-                "column {} ({:?}) is too large for a robot id",
-                i + 1,
-                fields[i]
-            )
-        })
+        u32::try_from(int(i)?).map_err(|_| format!("column {} ({:?}) is too large for a robot id", i + 1, fields[i]))
     };
     let num = |i: usize| -> Result<f64, String> {
         match fields[i].trim().parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
-            _ => Err(format!(
-                "column {} ({:?}) is not a finite number",
-                i + 1,
-                fields[i]
-            )),
+            _ => Err(format!("column {} ({:?}) is not a finite number", i + 1, fields[i])),
         }
     };
     let mut values = [0.0; 9];
@@ -138,9 +107,7 @@ fn parse_line(fields: &[&str]) -> Result<Row, String> {
         "0" => false,
         "1" => true,
         other => {
-            return Err(format!(
-                "column 14 (is_known_inlier) must be 0 or 1, found {other:?}"
-            ));
+            return Err(format!("column 14 (is_known_inlier) must be 0 or 1, found {other:?}"));
         }
     };
     Ok(Row {
@@ -156,23 +123,13 @@ fn parse_line(fields: &[&str]) -> Result<Row, String> {
 
 /// Reads one `measurements.csv`.
 pub fn read_csv(path: &Path) -> Result<Vec<KimeraMeasurement>, KimeraError> {
-    let text = std::fs::read_to_string(path).map_err(|source| KimeraError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
-    let err = |line: usize, message: String| KimeraError::Line {
-        path: path.to_path_buf(),
-        line,
-        message,
-    };
+    let text = std::fs::read_to_string(path).map_err(|source| KimeraError::Io { path: path.to_path_buf(), source })?;
+    let err = |line: usize, message: String| KimeraError::Line { path: path.to_path_buf(), line, message };
     let mut lines = text.lines().enumerate();
     match lines.next() {
         Some((_, h)) if h.trim() == HEADER => {}
         Some((_, h)) => {
-            return Err(err(
-                1,
-                format!("header {:?} differs from {HEADER:?}", h.trim()),
-            ));
+            return Err(err(1, format!("header {:?} differs from {HEADER:?}", h.trim())));
         }
         None => return Err(err(1, "empty file, expected the header".into())),
     }
@@ -183,25 +140,15 @@ pub fn read_csv(path: &Path) -> Result<Vec<KimeraMeasurement>, KimeraError> {
             continue;
         }
         let fields: Vec<&str> = raw.split(',').collect();
-        let Row {
-            robot_src,
-            pose_src,
-            robot_dst,
-            pose_dst,
-            values: v,
-            is_known_inlier,
-            weight,
-        } = parse_line(&fields).map_err(|m| err(line, m))?;
+        let Row { robot_src, pose_src, robot_dst, pose_dst, values: v, is_known_inlier, weight } =
+            parse_line(&fields).map_err(|m| err(line, m))?;
         let q = Quaternion::new(v[3], v[0], v[1], v[2]);
         if q.norm() < 1e-9 {
             return Err(err(line, "quaternion has (near) zero norm".into()));
         }
         let (kappa, tau) = (v[7], v[8]);
         if kappa <= 0.0 || tau <= 0.0 {
-            return Err(err(
-                line,
-                format!("kappa ({kappa}) and tau ({tau}) must be positive"),
-            ));
+            return Err(err(line, format!("kappa ({kappa}) and tau ({tau}) must be positive")));
         }
         if (robot_src, pose_src) == (robot_dst, pose_dst) {
             return Err(err(line, "measurement connects a pose to itself".into()));
@@ -211,10 +158,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<KimeraMeasurement>, KimeraError> {
             pose_src,
             robot_dst,
             pose_dst,
-            t_src_dst: Isometry3::from_parts(
-                Translation3::new(v[4], v[5], v[6]),
-                UnitQuaternion::from_quaternion(q),
-            ),
+            t_src_dst: Isometry3::from_parts(Translation3::new(v[4], v[5], v[6]), UnitQuaternion::from_quaternion(q)),
             kappa,
             tau,
             is_known_inlier,
@@ -228,10 +172,7 @@ pub fn read_csv(path: &Path) -> Result<Vec<KimeraMeasurement>, KimeraError> {
 
 /// The `robot*/measurements.csv` files of a folder, sorted by name.
 pub fn folder_files(dir: &Path) -> Result<Vec<PathBuf>, KimeraError> {
-    let entries = std::fs::read_dir(dir).map_err(|source| KimeraError::Io {
-        path: dir.to_path_buf(),
-        source,
-    })?;
+    let entries = std::fs::read_dir(dir).map_err(|source| KimeraError::Io { path: dir.to_path_buf(), source })?;
     let mut files: Vec<PathBuf> = entries
         .filter_map(|e| e.ok())
         .filter(|e| e.file_name().to_string_lossy().starts_with("robot"))
@@ -251,9 +192,7 @@ pub fn is_folder(dir: &Path) -> bool {
 pub fn read_folder(dir: &Path) -> Result<Vec<KimeraMeasurement>, KimeraError> {
     let files = folder_files(dir)?;
     if files.is_empty() {
-        return Err(KimeraError::EmptyFolder {
-            path: dir.to_path_buf(),
-        });
+        return Err(KimeraError::EmptyFolder { path: dir.to_path_buf() });
     }
     let mut seen = HashSet::new();
     let mut out = Vec::new();
@@ -283,9 +222,8 @@ mod tests {
 
     #[test]
     fn reads_and_deduplicates_shared_loops() {
-        let r0 = format!(
-            "{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,10000,100,1,1\n0,1,1,0,0,0,0.1,0.995,0.5,0,0,10000,100,0,0.25\n"
-        );
+        let r0 =
+            format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,10000,100,1,1\n0,1,1,0,0,0,0.1,0.995,0.5,0,0,10000,100,0,0.25\n");
         let r1 = format!(
             "{HEADER}\n1,0,1,1,0,0,0,1,1,0,0,10000,100,1,1\n0,1,1,0,0,0,0.1,0.995,0.5,0,0,10000,100,0,0.2500001\n"
         );
@@ -295,57 +233,31 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(m.len(), 3);
         assert!(m[0].is_known_inlier && !m[1].is_known_inlier);
-        assert_eq!(
-            (m[1].robot_src, m[1].pose_src, m[1].robot_dst, m[1].pose_dst),
-            (0, 1, 1, 0)
-        );
+        assert_eq!((m[1].robot_src, m[1].pose_src, m[1].robot_dst, m[1].pose_dst), (0, 1, 1, 0));
         assert!((m[1].t_src_dst.rotation.quaternion().norm() - 1.0).abs() < 1e-15);
         let info = m[0].information();
-        assert_eq!(
-            (info[(0, 0)], info[(5, 5)], info[(0, 5)]),
-            (100.0, 20000.0, 0.0)
-        );
+        assert_eq!((info[(0, 0)], info[(5, 5)], info[(0, 5)]), (100.0, 20000.0, 0.0));
     }
 
     #[test]
     fn bad_rows_name_file_and_line() {
         let cases = [
+            (format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,10000,100,1\n"), "line 2: expected 15"),
             (
-                format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,10000,100,1\n"),
-                "line 2: expected 15",
-            ),
-            (
-                format!(
-                    "{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,10000,100,1,1\n0,x,0,2,0,0,0,1,1,0,0,1,1,1,1\n"
-                ),
+                format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,10000,100,1,1\n0,x,0,2,0,0,0,1,1,0,0,1,1,1,1\n"),
                 "line 3: column 2",
             ),
-            (
-                format!("{HEADER}\n0,0,0,1,0,0,0,0,1,0,0,10000,100,1,1\n"),
-                "line 2: quaternion",
-            ),
-            (
-                format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,0,100,1,1\n"),
-                "line 2: kappa",
-            ),
-            (
-                format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,inf,1,100,1,1\n"),
-                "line 2: column 11",
-            ),
-            (
-                format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,1,100,2,1\n"),
-                "line 2: column 14",
-            ),
+            (format!("{HEADER}\n0,0,0,1,0,0,0,0,1,0,0,10000,100,1,1\n"), "line 2: quaternion"),
+            (format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,0,100,1,1\n"), "line 2: kappa"),
+            (format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,inf,1,100,1,1\n"), "line 2: column 11"),
+            (format!("{HEADER}\n0,0,0,1,0,0,0,1,1,0,0,1,100,2,1\n"), "line 2: column 14"),
             ("robot,pose\n".to_string(), "line 1: header"),
         ];
         for (i, (text, expected)) in cases.iter().enumerate() {
             let dir = temp_folder(&format!("bad{i}"), &[("robot0", text)]);
             let msg = read_folder(&dir).unwrap_err().to_string();
             std::fs::remove_dir_all(&dir).unwrap();
-            assert!(
-                msg.contains("measurements.csv: ") && msg.contains(expected),
-                "{msg} lacks {expected}"
-            );
+            assert!(msg.contains("measurements.csv: ") && msg.contains(expected), "{msg} lacks {expected}");
         }
     }
 
@@ -362,9 +274,6 @@ mod tests {
         assert_eq!(odometry, 1070);
         let inter = m.iter().filter(|x| x.robot_src != x.robot_dst).count();
         assert_eq!(inter, 109);
-        assert!(
-            m.iter().all(|x| x.is_known_inlier
-                == (x.robot_src == x.robot_dst && x.pose_dst == x.pose_src + 1))
-        );
+        assert!(m.iter().all(|x| x.is_known_inlier == (x.robot_src == x.robot_dst && x.pose_dst == x.pose_src + 1)));
     }
 }

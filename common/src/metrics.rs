@@ -56,9 +56,7 @@ impl FromStr for Alignment {
             "none" => Ok(Self::None),
             "se3" => Ok(Self::Se3),
             "sim3" => Ok(Self::Sim3),
-            _ => Err(format!(
-                "unknown alignment `{s}` (expected none, se3 or sim3)"
-            )),
+            _ => Err(format!("unknown alignment `{s}` (expected none, se3 or sim3)")),
         }
     }
 }
@@ -90,20 +88,8 @@ impl ErrorStats {
         let std = (errors.iter().map(|e| (e - mean) * (e - mean)).sum::<f64>() / nf).sqrt();
         let mut sorted = errors.to_vec();
         sorted.sort_by(f64::total_cmp);
-        let median = if n % 2 == 1 {
-            sorted[n / 2]
-        } else {
-            0.5 * (sorted[n / 2 - 1] + sorted[n / 2])
-        };
-        Some(Self {
-            rmse,
-            mean,
-            median,
-            std,
-            min: sorted[0],
-            max: sorted[n - 1],
-            pairs: n,
-        })
+        let median = if n % 2 == 1 { sorted[n / 2] } else { 0.5 * (sorted[n / 2 - 1] + sorted[n / 2]) };
+        Some(Self { rmse, mean, median, std, min: sorted[0], max: sorted[n - 1], pairs: n })
     }
 }
 
@@ -119,11 +105,7 @@ pub struct EvalOptions {
 
 impl Default for EvalOptions {
     fn default() -> Self {
-        Self {
-            align: Alignment::Se3,
-            max_diff: DEFAULT_MAX_DIFF,
-            offset: 0.0,
-        }
+        Self { align: Alignment::Se3, max_diff: DEFAULT_MAX_DIFF, offset: 0.0 }
     }
 }
 
@@ -139,11 +121,7 @@ pub struct RpeOptions {
 
 impl Default for RpeOptions {
     fn default() -> Self {
-        Self {
-            eval: EvalOptions::default(),
-            delta: 1,
-            all_pairs: false,
-        }
+        Self { eval: EvalOptions::default(), delta: 1, all_pairs: false }
     }
 }
 
@@ -158,12 +136,7 @@ pub enum MetricsError {
         "no matching timestamps between ground truth ({gt_poses} poses) and estimate ({est_poses} poses) \
          within {max_diff} s (offset {offset} s)"
     )]
-    NoMatches {
-        gt_poses: usize,
-        est_poses: usize,
-        max_diff: f64,
-        offset: f64,
-    },
+    NoMatches { gt_poses: usize, est_poses: usize, max_diff: f64, offset: f64 },
     #[error("ground truth and estimate pose lists differ in length ({gt} vs {est})")]
     LengthMismatch { gt: usize, est: usize },
     #[error("RPE pair ({i}, {j}) is out of range for {poses} poses")]
@@ -189,28 +162,14 @@ pub struct Evaluation {
 }
 
 fn same_length(gt: &[Isometry3<f64>], est: &[Isometry3<f64>]) -> Result<(), MetricsError> {
-    if gt.len() == est.len() {
-        Ok(())
-    } else {
-        Err(MetricsError::LengthMismatch {
-            gt: gt.len(),
-            est: est.len(),
-        })
-    }
+    if gt.len() == est.len() { Ok(()) } else { Err(MetricsError::LengthMismatch { gt: gt.len(), est: est.len() }) }
 }
 
 /// The Umeyama alignment `S_gt_est` of associated poses (positions only), or identity for `None`.
-pub fn align_poses(
-    gt: &[Isometry3<f64>],
-    est: &[Isometry3<f64>],
-    align: Alignment,
-) -> Result<Sim3, MetricsError> {
+pub fn align_poses(gt: &[Isometry3<f64>], est: &[Isometry3<f64>], align: Alignment) -> Result<Sim3, MetricsError> {
     same_length(gt, est)?;
     let positions = |poses: &[Isometry3<f64>]| -> Vec<Point3<f64>> {
-        poses
-            .iter()
-            .map(|p| Point3::from(p.translation.vector))
-            .collect()
+        poses.iter().map(|p| Point3::from(p.translation.vector)).collect()
     };
     Ok(match align {
         Alignment::None => Sim3::identity(),
@@ -222,11 +181,7 @@ pub fn align_poses(
 /// ATE errors `|t(P_i) - t(Q_i)|` of already associated and aligned poses.
 pub fn ate_errors(gt: &[Isometry3<f64>], est: &[Isometry3<f64>]) -> Result<Vec<f64>, MetricsError> {
     same_length(gt, est)?;
-    Ok(gt
-        .iter()
-        .zip(est)
-        .map(|(q, p)| (p.translation.vector - q.translation.vector).norm())
-        .collect())
+    Ok(gt.iter().zip(est).map(|(q, p)| (p.translation.vector - q.translation.vector).norm()).collect())
 }
 
 /// evo's index pairs for a delta in frames over `n` poses (see the module docs).
@@ -235,9 +190,7 @@ pub fn rpe_index_pairs(n: usize, delta: usize, all_pairs: bool) -> Vec<(usize, u
         return Vec::new();
     }
     if all_pairs {
-        (0..n.saturating_sub(delta))
-            .map(|i| (i, i + delta))
-            .collect()
+        (0..n.saturating_sub(delta)).map(|i| (i, i + delta)).collect()
     } else {
         let ids: Vec<usize> = (0..n).step_by(delta).collect();
         ids.windows(2).map(|w| (w[0], w[1])).collect()
@@ -252,11 +205,7 @@ pub fn rpe_errors(
 ) -> Result<Vec<f64>, MetricsError> {
     same_length(gt, est)?;
     if let Some(&(i, j)) = pairs.iter().find(|&&(i, j)| i.max(j) >= gt.len()) {
-        return Err(MetricsError::PairOutOfRange {
-            i,
-            j,
-            poses: gt.len(),
-        });
+        return Err(MetricsError::PairOutOfRange { i, j, poses: gt.len() });
     }
     Ok(pairs
         .iter()
@@ -276,11 +225,7 @@ struct Prepared {
     associations: Vec<(usize, usize)>,
 }
 
-fn prepare(
-    gt: &Trajectory,
-    est: &Trajectory,
-    opts: &EvalOptions,
-) -> Result<Prepared, MetricsError> {
+fn prepare(gt: &Trajectory, est: &Trajectory, opts: &EvalOptions) -> Result<Prepared, MetricsError> {
     if !(opts.max_diff.is_finite() && opts.max_diff >= 0.0) {
         return Err(MetricsError::InvalidMaxDiff(opts.max_diff));
     }
@@ -299,24 +244,12 @@ fn prepare(
     let gt_poses: Vec<_> = associations.iter().map(|&(i, _)| gt.poses()[i]).collect();
     let est_poses: Vec<_> = associations.iter().map(|&(_, j)| est.poses()[j]).collect();
     let alignment = align_poses(&gt_poses, &est_poses, opts.align)?;
-    let est_aligned = est_poses
-        .iter()
-        .map(|p| alignment.transform_pose(p))
-        .collect();
-    Ok(Prepared {
-        gt: gt_poses,
-        est_aligned,
-        alignment,
-        associations,
-    })
+    let est_aligned = est_poses.iter().map(|p| alignment.transform_pose(p)).collect();
+    Ok(Prepared { gt: gt_poses, est_aligned, alignment, associations })
 }
 
 /// Absolute trajectory error (evo's APE, translation part) of `est` against `gt`.
-pub fn ate(
-    gt: &Trajectory,
-    est: &Trajectory,
-    opts: &EvalOptions,
-) -> Result<Evaluation, MetricsError> {
+pub fn ate(gt: &Trajectory, est: &Trajectory, opts: &EvalOptions) -> Result<Evaluation, MetricsError> {
     let p = prepare(gt, est, opts)?;
     let errors = ate_errors(&p.gt, &p.est_aligned)?;
     let stats = ErrorStats::from_errors(&errors).ok_or(MetricsError::NoMatches {
@@ -325,12 +258,7 @@ pub fn ate(
         max_diff: opts.max_diff,
         offset: opts.offset,
     })?;
-    Ok(Evaluation {
-        stats,
-        errors,
-        alignment: p.alignment,
-        associations: p.associations,
-    })
+    Ok(Evaluation { stats, errors, alignment: p.alignment, associations: p.associations })
 }
 
 /// ATE of several trajectories under one alignment: a fleet's robots in one merged map, scored as one
@@ -357,7 +285,12 @@ pub fn joint_ate(pairs: &[(&Trajectory, &Trajectory)], opts: &EvalOptions) -> Re
         est_base += est.len();
     }
     if associations.is_empty() {
-        return Err(MetricsError::NoMatches { gt_poses: gt_base, est_poses: est_base, max_diff: opts.max_diff, offset: opts.offset });
+        return Err(MetricsError::NoMatches {
+            gt_poses: gt_base,
+            est_poses: est_base,
+            max_diff: opts.max_diff,
+            offset: opts.offset,
+        });
     }
     let alignment = align_poses(&gt_poses, &est_poses, opts.align)?;
     let est_aligned: Vec<_> = est_poses.iter().map(|p| alignment.transform_pose(p)).collect();
@@ -372,27 +305,16 @@ pub fn joint_ate(pairs: &[(&Trajectory, &Trajectory)], opts: &EvalOptions) -> Re
 }
 
 /// Relative pose error (evo's RPE, translation part) of `est` against `gt`.
-pub fn rpe(
-    gt: &Trajectory,
-    est: &Trajectory,
-    opts: &RpeOptions,
-) -> Result<Evaluation, MetricsError> {
+pub fn rpe(gt: &Trajectory, est: &Trajectory, opts: &RpeOptions) -> Result<Evaluation, MetricsError> {
     if opts.delta == 0 {
         return Err(MetricsError::ZeroDelta);
     }
     let p = prepare(gt, est, &opts.eval)?;
     let pairs = rpe_index_pairs(p.gt.len(), opts.delta, opts.all_pairs);
     let errors = rpe_errors(&p.gt, &p.est_aligned, &pairs)?;
-    let stats = ErrorStats::from_errors(&errors).ok_or(MetricsError::NoRpePairs {
-        delta: opts.delta,
-        poses: p.gt.len(),
-    })?;
-    Ok(Evaluation {
-        stats,
-        errors,
-        alignment: p.alignment,
-        associations: p.associations,
-    })
+    let stats =
+        ErrorStats::from_errors(&errors).ok_or(MetricsError::NoRpePairs { delta: opts.delta, poses: p.gt.len() })?;
+    Ok(Evaluation { stats, errors, alignment: p.alignment, associations: p.associations })
 }
 
 #[cfg(test)]
@@ -418,23 +340,14 @@ mod tests {
     }
 
     fn opts(align: Alignment) -> EvalOptions {
-        EvalOptions {
-            align,
-            ..Default::default()
-        }
+        EvalOptions { align, ..Default::default() }
     }
 
     fn rpe_opts(align: Alignment) -> RpeOptions {
-        RpeOptions {
-            eval: opts(align),
-            ..Default::default()
-        }
+        RpeOptions { eval: opts(align), ..Default::default() }
     }
 
-    fn map_poses(
-        t: &Trajectory,
-        mut f: impl FnMut(usize, &Isometry3<f64>) -> Isometry3<f64>,
-    ) -> Trajectory {
+    fn map_poses(t: &Trajectory, mut f: impl FnMut(usize, &Isometry3<f64>) -> Isometry3<f64>) -> Trajectory {
         let poses = t.poses().iter().enumerate().map(|(i, p)| f(i, p)).collect();
         Trajectory::from_parts(t.stamps().to_vec(), poses).unwrap()
     }
@@ -442,7 +355,8 @@ mod tests {
     #[test]
     fn joint_ate_uses_one_alignment_for_all_robots() {
         // Two robots with overlapping stamps, both seen through the same rigid transform: jointly exact.
-        let (gt_a, gt_b) = (path(50, 0.1, 0.0), map_poses(&path(50, 0.1, 0.0), |_, p| Isometry3::translation(3.0, 0.0, 0.0) * p));
+        let (gt_a, gt_b) =
+            (path(50, 0.1, 0.0), map_poses(&path(50, 0.1, 0.0), |_, p| Isometry3::translation(3.0, 0.0, 0.0) * p));
         let t = se3_exp(&Vector6::new(0.5, -1.0, 0.2, 0.1, 0.3, -0.2));
         let (est_a, est_b) = (map_poses(&gt_a, |_, p| t * p), map_poses(&gt_b, |_, p| t * p));
         let j = joint_ate(&[(&gt_a, &est_a), (&gt_b, &est_b)], &opts(Alignment::Se3)).unwrap();
@@ -486,9 +400,7 @@ mod tests {
         assert!(e.stats.max < 1e-12, "{:?}", e.stats);
         // The recovered alignment is the inverse motion.
         let recovered = e.alignment.isometry() * t_est_gt;
-        assert!(
-            recovered.translation.vector.norm() < 1e-12 && so3_angle(&recovered.rotation) < 1e-12
-        );
+        assert!(recovered.translation.vector.norm() < 1e-12 && so3_angle(&recovered.rotation) < 1e-12);
         // Unaligned, the error is the displacement itself.
         let none = ate(&gt, &est, &opts(Alignment::None)).unwrap();
         assert!(none.stats.min > 0.1);
@@ -525,13 +437,7 @@ mod tests {
         let gt = path(50, 0.1, 10.0);
         let est = map_poses(&gt, |_, p| Translation3::new(0.01, 0.0, 0.0) * p);
         let e = ate(&gt, &est, &opts(Alignment::None)).unwrap();
-        for v in [
-            e.stats.rmse,
-            e.stats.mean,
-            e.stats.median,
-            e.stats.min,
-            e.stats.max,
-        ] {
+        for v in [e.stats.rmse, e.stats.mean, e.stats.median, e.stats.min, e.stats.max] {
             assert!((v - 0.01).abs() < 1e-12);
         }
         assert!(e.stats.std < 1e-12);
@@ -558,47 +464,18 @@ mod tests {
 
     #[test]
     fn rpe_pairs_as_evo() {
-        assert_eq!(
-            rpe_index_pairs(5, 1, false),
-            vec![(0, 1), (1, 2), (2, 3), (3, 4)]
-        );
+        assert_eq!(rpe_index_pairs(5, 1, false), vec![(0, 1), (1, 2), (2, 3), (3, 4)]);
         assert_eq!(rpe_index_pairs(7, 3, false), vec![(0, 3), (3, 6)]);
         assert_eq!(rpe_index_pairs(8, 3, false), vec![(0, 3), (3, 6)]);
         assert_eq!(rpe_index_pairs(5, 3, true), vec![(0, 3), (1, 4)]);
         assert!(rpe_index_pairs(3, 3, false).is_empty());
         let p = [Isometry3::identity(); 3];
-        assert_eq!(
-            rpe_errors(&p, &p, &[(0, 3)]),
-            Err(MetricsError::PairOutOfRange {
-                i: 0,
-                j: 3,
-                poses: 3
-            })
-        );
+        assert_eq!(rpe_errors(&p, &p, &[(0, 3)]), Err(MetricsError::PairOutOfRange { i: 0, j: 3, poses: 3 }));
         assert_eq!(rpe_errors(&p, &p, &[(0, 2)]), Ok(vec![0.0]));
         let gt = path(10, 0.1, 0.0);
-        let opts = RpeOptions {
-            delta: 20,
-            ..Default::default()
-        };
-        assert_eq!(
-            rpe(&gt, &gt, &opts),
-            Err(MetricsError::NoRpePairs {
-                delta: 20,
-                poses: 10
-            })
-        );
-        assert_eq!(
-            rpe(
-                &gt,
-                &gt,
-                &RpeOptions {
-                    delta: 0,
-                    ..Default::default()
-                }
-            ),
-            Err(MetricsError::ZeroDelta)
-        );
+        let opts = RpeOptions { delta: 20, ..Default::default() };
+        assert_eq!(rpe(&gt, &gt, &opts), Err(MetricsError::NoRpePairs { delta: 20, poses: 10 }));
+        assert_eq!(rpe(&gt, &gt, &RpeOptions { delta: 0, ..Default::default() }), Err(MetricsError::ZeroDelta));
     }
 
     #[test]
@@ -612,28 +489,12 @@ mod tests {
         for &(i, j) in &e.associations {
             assert!((gt.stamps()[i] - est.stamps()[j]).abs() <= 0.005 + 1e-9);
         }
-        let none = EvalOptions {
-            max_diff: 1e-4,
-            ..Default::default()
-        };
-        assert!(matches!(
-            ate(&gt, &est, &none),
-            Err(MetricsError::NoMatches { .. })
-        ));
-        let bad = EvalOptions {
-            max_diff: f64::NAN,
-            ..Default::default()
-        };
-        assert!(matches!(
-            ate(&gt, &est, &bad),
-            Err(MetricsError::InvalidMaxDiff(_))
-        ));
+        let none = EvalOptions { max_diff: 1e-4, ..Default::default() };
+        assert!(matches!(ate(&gt, &est, &none), Err(MetricsError::NoMatches { .. })));
+        let bad = EvalOptions { max_diff: f64::NAN, ..Default::default() };
+        assert!(matches!(ate(&gt, &est, &bad), Err(MetricsError::InvalidMaxDiff(_))));
         // Offset: shifting the estimate's clock back by 4 ms makes stamps coincide with the ground truth's.
-        let shifted = EvalOptions {
-            align: Alignment::None,
-            max_diff: 1e-6,
-            offset: -0.004,
-        };
+        let shifted = EvalOptions { align: Alignment::None, max_diff: 1e-6, offset: -0.004 };
         let e = ate(&gt, &est, &shifted).unwrap();
         // Estimate stamps 50 + j/30 meet ground-truth stamps 50 + i/100 for j = 0, 3, ..., 87, 90 > 2.99 s excluded.
         assert_eq!(e.stats.pairs, 30);

@@ -19,19 +19,10 @@ pub enum PlyError {
         source: std::io::Error,
     },
     #[error("{}: header line {line}: {reason}", origin.display())]
-    Header {
-        origin: PathBuf,
-        line: usize,
-        reason: String,
-    },
+    Header { origin: PathBuf, line: usize, reason: String },
     /// `vertex` is the 0-based vertex index; for ASCII files `line` is the 1-based file line.
     #[error("{}: vertex {vertex}{}: {reason}", origin.display(), line.map(|l| format!(" (line {l})")).unwrap_or_default())]
-    Data {
-        origin: PathBuf,
-        vertex: usize,
-        line: Option<usize>,
-        reason: String,
-    },
+    Data { origin: PathBuf, vertex: usize, line: Option<usize>, reason: String },
     /// The cloud handed to the writer is unusable (e.g. colour count differs from point count).
     #[error("invalid point cloud: {0}")]
     Invalid(String),
@@ -73,21 +64,11 @@ impl PointCloud {
         if let Some(c) = &self.colors
             && c.len() != self.points.len()
         {
-            return Err(PlyError::Invalid(format!(
-                "{} colours for {} points",
-                c.len(),
-                self.points.len()
-            )));
+            return Err(PlyError::Invalid(format!("{} colours for {} points", c.len(), self.points.len())));
         }
         // Non-finite coordinates are a bug upstream, and readers disagree on how to spell them in ASCII.
-        if let Some(i) = self
-            .points
-            .iter()
-            .position(|p| p.iter().any(|v| !v.is_finite()))
-        {
-            return Err(PlyError::Invalid(format!(
-                "point {i} has a non-finite coordinate"
-            )));
+        if let Some(i) = self.points.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+            return Err(PlyError::Invalid(format!("point {i} has a non-finite coordinate")));
         }
         Ok(())
     }
@@ -98,35 +79,17 @@ fn memory() -> PathBuf {
 }
 
 /// Writes `cloud` as PLY to `w` (buffer it: the binary writer issues one small write per value).
-pub fn write_ply<W: Write>(
-    mut w: W,
-    cloud: &PointCloud,
-    format: PlyFormat,
-    scalar: PlyScalar,
-) -> Result<(), PlyError> {
+pub fn write_ply<W: Write>(mut w: W, cloud: &PointCloud, format: PlyFormat, scalar: PlyScalar) -> Result<(), PlyError> {
     cloud.check()?;
     if scalar == PlyScalar::Float
-        && let Some(i) = cloud
-            .points
-            .iter()
-            .position(|p| p.iter().any(|v| v.abs() > f32::MAX as f64))
+        && let Some(i) = cloud.points.iter().position(|p| p.iter().any(|v| v.abs() > f32::MAX as f64))
     {
-        return Err(PlyError::Invalid(format!(
-            "point {i} does not fit in a float"
-        )));
+        return Err(PlyError::Invalid(format!("point {i} does not fit in a float")));
     }
-    write_body(&mut w, cloud, format, scalar).map_err(|source| PlyError::Io {
-        origin: memory(),
-        source,
-    })
+    write_body(&mut w, cloud, format, scalar).map_err(|source| PlyError::Io { origin: memory(), source })
 }
 
-fn write_body<W: Write>(
-    w: &mut W,
-    cloud: &PointCloud,
-    format: PlyFormat,
-    scalar: PlyScalar,
-) -> std::io::Result<()> {
+fn write_body<W: Write>(w: &mut W, cloud: &PointCloud, format: PlyFormat, scalar: PlyScalar) -> std::io::Result<()> {
     let fmt = match format {
         PlyFormat::Ascii => "ascii",
         PlyFormat::BinaryLittleEndian => "binary_little_endian",
@@ -154,9 +117,7 @@ fn write_body<W: Write>(
             PlyFormat::Ascii => {
                 // `{}` prints the shortest text that parses back to the same value, so ASCII round-trips exactly.
                 match scalar {
-                    PlyScalar::Float => {
-                        write!(w, "{} {} {}", p[0] as f32, p[1] as f32, p[2] as f32)?
-                    }
+                    PlyScalar::Float => write!(w, "{} {} {}", p[0] as f32, p[1] as f32, p[2] as f32)?,
                     PlyScalar::Double => write!(w, "{} {} {}", p[0], p[1], p[2])?,
                 }
                 if let Some([r, g, b]) = color {
@@ -188,20 +149,14 @@ pub fn save_ply(
     scalar: PlyScalar,
 ) -> Result<(), PlyError> {
     let path = path.as_ref();
-    let file = std::fs::File::create(path).map_err(|source| PlyError::Io {
-        origin: path.to_path_buf(),
-        source,
-    })?;
+    let file = std::fs::File::create(path).map_err(|source| PlyError::Io { origin: path.to_path_buf(), source })?;
     write_ply(BufWriter::new(file), cloud, format, scalar).map_err(|e| with_origin(e, path))
 }
 
 /// Reads a PLY file written by [`save_ply`] (or any file in the supported subset).
 pub fn load_ply(path: impl AsRef<Path>) -> Result<PointCloud, PlyError> {
     let path = path.as_ref();
-    let file = std::fs::File::open(path).map_err(|source| PlyError::Io {
-        origin: path.to_path_buf(),
-        source,
-    })?;
+    let file = std::fs::File::open(path).map_err(|source| PlyError::Io { origin: path.to_path_buf(), source })?;
     let len = file.metadata().ok().map(|m| m.len());
     read_impl(BufReader::new(file), path, len)
 }
@@ -215,22 +170,8 @@ fn with_origin(e: PlyError, path: &Path) -> PlyError {
     let origin = path.to_path_buf();
     match e {
         PlyError::Io { source, .. } => PlyError::Io { origin, source },
-        PlyError::Header { line, reason, .. } => PlyError::Header {
-            origin,
-            line,
-            reason,
-        },
-        PlyError::Data {
-            vertex,
-            line,
-            reason,
-            ..
-        } => PlyError::Data {
-            origin,
-            vertex,
-            line,
-            reason,
-        },
+        PlyError::Header { line, reason, .. } => PlyError::Header { origin, line, reason },
+        PlyError::Data { vertex, line, reason, .. } => PlyError::Data { origin, vertex, line, reason },
         other => other,
     }
 }
@@ -297,11 +238,7 @@ struct Header {
 }
 
 fn read_header<R: BufRead>(r: &mut R, origin: &Path) -> Result<Header, PlyError> {
-    let err = |line: usize, reason: String| PlyError::Header {
-        origin: origin.to_path_buf(),
-        line,
-        reason,
-    };
+    let err = |line: usize, reason: String| PlyError::Header { origin: origin.to_path_buf(), line, reason };
     let mut format = None;
     let mut vertex: Option<(usize, Vec<(String, Ty)>)> = None;
     // Which element the following property lines belong to: true while inside `vertex`.
@@ -315,10 +252,7 @@ fn read_header<R: BufRead>(r: &mut R, origin: &Path) -> Result<Header, PlyError>
             .by_ref()
             .take(4096)
             .read_until(b'\n', &mut buf)
-            .map_err(|source| PlyError::Io {
-                origin: origin.to_path_buf(),
-                source,
-            })?;
+            .map_err(|source| PlyError::Io { origin: origin.to_path_buf(), source })?;
         n += 1;
         if got == 0 {
             return Err(err(n, "end of file before end_header".into()));
@@ -326,9 +260,7 @@ fn read_header<R: BufRead>(r: &mut R, origin: &Path) -> Result<Header, PlyError>
         if buf.last() != Some(&b'\n') {
             return Err(err(n, "header line too long or not terminated".into()));
         }
-        let line = std::str::from_utf8(&buf)
-            .map_err(|_| err(n, "header is not text".into()))?
-            .trim();
+        let line = std::str::from_utf8(&buf).map_err(|_| err(n, "header is not text".into()))?.trim();
         let words: Vec<&str> = line.split_whitespace().collect();
         if n == 1 {
             if line != "ply" {
@@ -350,9 +282,7 @@ fn read_header<R: BufRead>(r: &mut R, origin: &Path) -> Result<Header, PlyError>
                 });
             }
             ["element", name, count] => {
-                let count: usize = count
-                    .parse()
-                    .map_err(|_| err(n, format!("bad element count {count:?}")))?;
+                let count: usize = count.parse().map_err(|_| err(n, format!("bad element count {count:?}")))?;
                 if *name == "vertex" {
                     if vertex.is_some() {
                         return Err(err(n, "second vertex element".into()));
@@ -362,23 +292,16 @@ fn read_header<R: BufRead>(r: &mut R, origin: &Path) -> Result<Header, PlyError>
                 } else if count == 0 {
                     in_vertex = false;
                 } else {
-                    return Err(err(
-                        n,
-                        format!("unsupported element {name} (only point clouds are read)"),
-                    ));
+                    return Err(err(n, format!("unsupported element {name} (only point clouds are read)")));
                 }
             }
             ["property", "list", ..] => {
                 if in_vertex {
-                    return Err(err(
-                        n,
-                        "list properties on vertices are not supported".into(),
-                    ));
+                    return Err(err(n, "list properties on vertices are not supported".into()));
                 }
             }
             ["property", ty, name] => {
-                let ty =
-                    Ty::parse(ty).ok_or_else(|| err(n, format!("unknown property type {ty}")))?;
+                let ty = Ty::parse(ty).ok_or_else(|| err(n, format!("unknown property type {ty}")))?;
                 if in_vertex && let Some((_, props)) = vertex.as_mut() {
                     if props.iter().any(|(p, _)| p == name) {
                         return Err(err(n, format!("duplicate property {name}")));
@@ -406,27 +329,13 @@ fn read_header<R: BufRead>(r: &mut R, origin: &Path) -> Result<Header, PlyError>
         }
         (None, None, None) => None,
         _ => {
-            return Err(err(
-                n,
-                "incomplete colour (need red, green and blue)".into(),
-            ));
+            return Err(err(n, "incomplete colour (need red, green and blue)".into()));
         }
     };
-    Ok(Header {
-        format,
-        count,
-        props,
-        xyz,
-        rgb,
-        lines: n,
-    })
+    Ok(Header { format, count, props, xyz, rgb, lines: n })
 }
 
-fn read_impl<R: BufRead>(
-    mut r: R,
-    origin: &Path,
-    file_len: Option<u64>,
-) -> Result<PointCloud, PlyError> {
+fn read_impl<R: BufRead>(mut r: R, origin: &Path, file_len: Option<u64>) -> Result<PointCloud, PlyError> {
     let h = read_header(&mut r, origin)?;
     let data_err = |vertex: usize, line: Option<usize>, reason: String| PlyError::Data {
         origin: origin.to_path_buf(),
@@ -440,11 +349,7 @@ fn read_impl<R: BufRead>(
         && let Some(len) = file_len
         && (h.count as u128) * (stride as u128) > len as u128
     {
-        return Err(data_err(
-            0,
-            None,
-            format!("{} vertices do not fit in a {len}-byte file", h.count),
-        ));
+        return Err(data_err(0, None, format!("{} vertices do not fit in a {len}-byte file", h.count)));
     }
     let reserve = h.count.min(1 << 20);
     let mut points = Vec::with_capacity(reserve);
@@ -455,14 +360,7 @@ fn read_impl<R: BufRead>(
             let mut rec = vec![0u8; stride];
             for i in 0..h.count {
                 r.read_exact(&mut rec).map_err(|e| {
-                    data_err(
-                        i,
-                        None,
-                        format!(
-                            "truncated data ({e}); header announces {} vertices",
-                            h.count
-                        ),
-                    )
+                    data_err(i, None, format!("truncated data ({e}); header announces {} vertices", h.count))
                 })?;
                 let mut off = 0;
                 for (k, (_, ty)) in h.props.iter().enumerate() {
@@ -477,40 +375,25 @@ fn read_impl<R: BufRead>(
             for i in 0..h.count {
                 let lineno = h.lines + i + 1;
                 line.clear();
-                let got = r
-                    .read_line(&mut line)
-                    .map_err(|e| data_err(i, Some(lineno), format!("unreadable ({e})")))?;
+                let got = r.read_line(&mut line).map_err(|e| data_err(i, Some(lineno), format!("unreadable ({e})")))?;
                 if got == 0 {
-                    return Err(data_err(
-                        i,
-                        Some(lineno),
-                        format!("file ends; header announces {} vertices", h.count),
-                    ));
+                    return Err(data_err(i, Some(lineno), format!("file ends; header announces {} vertices", h.count)));
                 }
                 let mut fields = line.split_whitespace();
                 for (k, (name, ty)) in h.props.iter().enumerate() {
-                    let f = fields.next().ok_or_else(|| {
-                        data_err(i, Some(lineno), format!("missing value for {name}"))
-                    })?;
-                    values[k] = parse_ascii(f, *ty).ok_or_else(|| {
-                        data_err(i, Some(lineno), format!("bad {name} value {f:?}"))
-                    })?;
+                    let f =
+                        fields.next().ok_or_else(|| data_err(i, Some(lineno), format!("missing value for {name}")))?;
+                    values[k] = parse_ascii(f, *ty)
+                        .ok_or_else(|| data_err(i, Some(lineno), format!("bad {name} value {f:?}")))?;
                 }
                 if fields.next().is_some() {
-                    return Err(data_err(
-                        i,
-                        Some(lineno),
-                        "more values than properties".into(),
-                    ));
+                    return Err(data_err(i, Some(lineno), "more values than properties".into()));
                 }
                 push_vertex(&h, &values, &mut points, colors.as_mut());
             }
         }
     }
-    if let Some(i) = points
-        .iter()
-        .position(|p: &[f64; 3]| p.iter().any(|v| !v.is_finite()))
-    {
+    if let Some(i) = points.iter().position(|p: &[f64; 3]| p.iter().any(|v| !v.is_finite())) {
         return Err(data_err(i, None, "non-finite coordinate".into()));
     }
     Ok(PointCloud { points, colors })
@@ -530,12 +413,7 @@ fn parse_ascii(f: &str, ty: Ty) -> Option<f64> {
     }
 }
 
-fn push_vertex(
-    h: &Header,
-    values: &[f64],
-    points: &mut Vec<[f64; 3]>,
-    colors: Option<&mut Vec<[u8; 3]>>,
-) {
+fn push_vertex(h: &Header, values: &[f64], points: &mut Vec<[f64; 3]>, colors: Option<&mut Vec<[u8; 3]>>) {
     points.push(h.xyz.map(|k| values[k]));
     if let (Some(rgb), Some(c)) = (h.rgb, colors) {
         // uchar values were range-checked by the parser (ASCII) or are single bytes (binary).
@@ -565,10 +443,7 @@ mod tests {
 
     #[test]
     fn header_lists_colour_only_when_present() {
-        let cloud = PointCloud {
-            points: vec![[1.0, 2.0, 3.0]],
-            colors: None,
-        };
+        let cloud = PointCloud { points: vec![[1.0, 2.0, 3.0]], colors: None };
         let mut out = Vec::new();
         write_ply(&mut out, &cloud, PlyFormat::Ascii, PlyScalar::Double).unwrap();
         let text = String::from_utf8(out).unwrap();

@@ -57,9 +57,9 @@
 //! Numbers are checked (finite, unit quaternions, positive definite information, ranges) and ids are
 //! validated; any leftover byte is an error.
 
+pub mod log;
 mod messages;
 mod wire;
-pub mod log;
 
 pub use messages::{
     Ack, AckWatermark, Correction, EpochCorrection, Feature, FleetState, Hello, Keyframe, KeyframeId, OdometryEdge,

@@ -29,11 +29,7 @@ pub fn hat(v: &Vector3<f64>) -> Matrix3<f64> {
 /// Inverse of [`hat`]. For a matrix that is not exactly skew-symmetric this returns the vector of its
 /// skew-symmetric part `(m - m^T) / 2`, the closest so(3) element in the Frobenius norm.
 pub fn vee(m: &Matrix3<f64>) -> Vector3<f64> {
-    Vector3::new(
-        m[(2, 1)] - m[(1, 2)],
-        m[(0, 2)] - m[(2, 0)],
-        m[(1, 0)] - m[(0, 1)],
-    ) * 0.5
+    Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]) * 0.5
 }
 
 /// Exponential map so(3) -> SO(3): the rotation by `|phi|` rad about `phi / |phi|`.
@@ -42,29 +38,16 @@ pub fn so3_exp(phi: &Vector3<f64>) -> UnitQuaternion<f64> {
     let theta = theta2.sqrt();
     let half = 0.5 * theta;
     // sin(theta/2) / theta, finite at 0.
-    let k = if theta < SMALL_ANGLE {
-        0.5 - theta2 / 48.0
-    } else {
-        half.sin() / theta
-    };
+    let k = if theta < SMALL_ANGLE { 0.5 - theta2 / 48.0 } else { half.sin() / theta };
     let w = half.cos();
-    UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(
-        w,
-        k * phi.x,
-        k * phi.y,
-        k * phi.z,
-    ))
+    UnitQuaternion::new_unchecked(nalgebra::Quaternion::new(w, k * phi.x, k * phi.y, k * phi.z))
 }
 
 /// Logarithm map SO(3) -> so(3). The angle of the result is in `[0, pi]`; at exactly pi either of the two
 /// equivalent vectors may be returned.
 pub fn so3_log(q: &UnitQuaternion<f64>) -> Vector3<f64> {
     // q and -q are the same rotation; the one with w >= 0 has half-angle in [0, pi/2].
-    let (w, v) = if q.w < 0.0 {
-        (-q.w, -q.imag())
-    } else {
-        (q.w, q.imag())
-    };
+    let (w, v) = if q.w < 0.0 { (-q.w, -q.imag()) } else { (q.w, q.imag()) };
     let n = v.norm();
     // atan2 is accurate everywhere, including n ~ 1, w ~ 0 (angle ~ pi), where acos(w) would not be.
     if n < SMALL_ANGLE {
@@ -87,10 +70,7 @@ pub fn so3_angle(q: &UnitQuaternion<f64>) -> f64 {
 fn left_jacobian_coeffs(theta: f64) -> (f64, f64) {
     let t2 = theta * theta;
     if theta < SMALL_ANGLE {
-        (
-            0.5 - t2 / 24.0 + t2 * t2 / 720.0,
-            1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0,
-        )
+        (0.5 - t2 / 24.0 + t2 * t2 / 720.0, 1.0 / 6.0 - t2 / 120.0 + t2 * t2 / 5040.0)
     } else {
         // 1 - cos t = 2 sin^2(t/2) avoids the cancellation that would cost ~8 digits near the threshold;
         // the cancellation in t - sin t is harmless because b multiplies K^2 = O(t^2).
@@ -188,11 +168,7 @@ pub fn interpolate(t_w_a: &Isometry3<f64>, t_w_b: &Isometry3<f64>, s: f64) -> Is
 
 /// Geodesic (screw-motion) interpolation on SE(3): `t_w_a * exp(s * log(t_w_a^-1 * t_w_b))`, i.e. constant
 /// body-frame twist. The rotation path equals [`interpolate`]'s; the translation follows a helix.
-pub fn interpolate_geodesic(
-    t_w_a: &Isometry3<f64>,
-    t_w_b: &Isometry3<f64>,
-    s: f64,
-) -> Isometry3<f64> {
+pub fn interpolate_geodesic(t_w_a: &Isometry3<f64>, t_w_b: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
     let xi = se3_log(&relative(t_w_a, t_w_b));
     t_w_a * se3_exp(&(xi * s))
 }
@@ -208,10 +184,7 @@ mod tests {
     }
 
     fn pose_err(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
-        (
-            rot_err(&a.rotation, &b.rotation),
-            (a.translation.vector - b.translation.vector).norm(),
-        )
+        (rot_err(&a.rotation, &b.rotation), (a.translation.vector - b.translation.vector).norm())
     }
 
     fn unit_vec() -> impl Strategy<Value = Vector3<f64>> {
@@ -233,26 +206,13 @@ mod tests {
     }
 
     fn pose() -> impl Strategy<Value = Isometry3<f64>> {
-        (
-            unit_vec(),
-            angle(),
-            -10.0..10.0f64,
-            -10.0..10.0f64,
-            -10.0..10.0f64,
-        )
-            .prop_map(|(ax, a, x, y, z)| {
-                Isometry3::from_parts(
-                    Translation3::new(x, y, z),
-                    UnitQuaternion::from_scaled_axis(ax * a),
-                )
-            })
+        (unit_vec(), angle(), -10.0..10.0f64, -10.0..10.0f64, -10.0..10.0f64).prop_map(|(ax, a, x, y, z)| {
+            Isometry3::from_parts(Translation3::new(x, y, z), UnitQuaternion::from_scaled_axis(ax * a))
+        })
     }
 
     /// Central-difference Jacobian of `f` at `x`.
-    fn numeric_jacobian(
-        f: impl Fn(&Vector3<f64>) -> Vector3<f64>,
-        x: &Vector3<f64>,
-    ) -> Matrix3<f64> {
+    fn numeric_jacobian(f: impl Fn(&Vector3<f64>) -> Vector3<f64>, x: &Vector3<f64>) -> Matrix3<f64> {
         let h = 1e-6;
         let mut j = Matrix3::zeros();
         for k in 0..3 {
@@ -278,11 +238,7 @@ mod tests {
     fn so3_exp_matches_nalgebra_and_known_rotations() {
         let q = so3_exp(&Vector3::new(0.0, 0.0, PI / 2.0));
         assert!((q * Vector3::x() - Vector3::y()).norm() < 1e-15);
-        for phi in [
-            Vector3::new(0.1, -0.2, 0.3),
-            Vector3::new(1e-9, 0.0, 2e-9),
-            Vector3::new(3.0, 0.1, -0.2),
-        ] {
+        for phi in [Vector3::new(0.1, -0.2, 0.3), Vector3::new(1e-9, 0.0, 2e-9), Vector3::new(3.0, 0.1, -0.2)] {
             assert!(rot_err(&so3_exp(&phi), &UnitQuaternion::from_scaled_axis(phi)) < 1e-15);
             assert!((so3_exp(&phi).norm() - 1.0).abs() < 1e-15);
         }
@@ -297,10 +253,7 @@ mod tests {
             let phi = axis * (PI - eps);
             let q = so3_exp(&phi);
             let back = so3_log(&q);
-            assert!(
-                (back - phi).norm() < 1e-12,
-                "eps {eps}: {back:?} vs {phi:?}"
-            );
+            assert!((back - phi).norm() < 1e-12, "eps {eps}: {back:?} vs {phi:?}");
             // The negated quaternion is the same rotation and must give the same vector.
             let neg = UnitQuaternion::new_unchecked(-q.into_inner());
             assert!((so3_log(&neg) - phi).norm() < 1e-12);
@@ -373,28 +326,15 @@ mod tests {
         for phi in phis {
             // Left: exp(phi + d) exp(phi)^-1 = exp(J_l d).
             let q0 = so3_exp(&phi);
-            let jl_num = numeric_jacobian(
-                |d| so3_log(&(so3_exp(&(phi + d)) * q0.inverse())),
-                &Vector3::zeros(),
-            );
+            let jl_num = numeric_jacobian(|d| so3_log(&(so3_exp(&(phi + d)) * q0.inverse())), &Vector3::zeros());
             let jl = so3_left_jacobian(&phi);
-            assert!(
-                (jl - jl_num).norm() < 1e-8,
-                "J_l at {phi:?}: {jl} vs {jl_num}"
-            );
+            assert!((jl - jl_num).norm() < 1e-8, "J_l at {phi:?}: {jl} vs {jl_num}");
             // Right: exp(phi)^-1 exp(phi + d) = exp(J_r d).
-            let jr_num = numeric_jacobian(
-                |d| so3_log(&(q0.inverse() * so3_exp(&(phi + d)))),
-                &Vector3::zeros(),
-            );
+            let jr_num = numeric_jacobian(|d| so3_log(&(q0.inverse() * so3_exp(&(phi + d)))), &Vector3::zeros());
             assert!((so3_right_jacobian(&phi) - jr_num).norm() < 1e-8);
             // Inverses.
             assert!((so3_left_jacobian_inverse(&phi) * jl - Matrix3::identity()).norm() < 1e-12);
-            assert!(
-                (so3_right_jacobian_inverse(&phi) * so3_right_jacobian(&phi) - Matrix3::identity())
-                    .norm()
-                    < 1e-12
-            );
+            assert!((so3_right_jacobian_inverse(&phi) * so3_right_jacobian(&phi) - Matrix3::identity()).norm() < 1e-12);
         }
     }
 
@@ -426,14 +366,8 @@ mod tests {
 
     #[test]
     fn relative_pose_naming() {
-        let t_w_a = Isometry3::from_parts(
-            Translation3::new(1.0, 0.0, 0.0),
-            so3_exp(&Vector3::new(0.0, 0.0, 0.3)),
-        );
-        let t_a_b = Isometry3::from_parts(
-            Translation3::new(0.0, 2.0, 0.5),
-            so3_exp(&Vector3::new(0.1, 0.0, 0.0)),
-        );
+        let t_w_a = Isometry3::from_parts(Translation3::new(1.0, 0.0, 0.0), so3_exp(&Vector3::new(0.0, 0.0, 0.3)));
+        let t_a_b = Isometry3::from_parts(Translation3::new(0.0, 2.0, 0.5), so3_exp(&Vector3::new(0.1, 0.0, 0.0)));
         let t_w_b = t_w_a * t_a_b;
         let (er, et) = pose_err(&relative(&t_w_a, &t_w_b), &t_a_b);
         assert!(er < 1e-15 && et < 1e-15);

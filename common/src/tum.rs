@@ -54,11 +54,7 @@ pub enum TrajectoryError {
     #[error("pose {index} has a non-finite component")]
     NonFinitePose { index: usize },
     #[error("timestamps must not decrease: timestamp {index} ({stamp}) is before {previous}")]
-    Decreasing {
-        index: usize,
-        stamp: f64,
-        previous: f64,
-    },
+    Decreasing { index: usize, stamp: f64, previous: f64 },
 }
 
 impl Trajectory {
@@ -68,20 +64,11 @@ impl Trajectory {
     }
 
     /// Builds a trajectory from parallel vectors; stamps must be finite and non-decreasing.
-    pub fn from_parts(
-        stamps: Vec<f64>,
-        poses: Vec<Isometry3<f64>>,
-    ) -> Result<Self, TrajectoryError> {
+    pub fn from_parts(stamps: Vec<f64>, poses: Vec<Isometry3<f64>>) -> Result<Self, TrajectoryError> {
         if stamps.len() != poses.len() {
-            return Err(TrajectoryError::LengthMismatch {
-                stamps: stamps.len(),
-                poses: poses.len(),
-            });
+            return Err(TrajectoryError::LengthMismatch { stamps: stamps.len(), poses: poses.len() });
         }
-        let mut t = Self {
-            stamps: Vec::with_capacity(stamps.len()),
-            poses: Vec::with_capacity(poses.len()),
-        };
+        let mut t = Self { stamps: Vec::with_capacity(stamps.len()), poses: Vec::with_capacity(poses.len()) };
         for (stamp, pose) in stamps.into_iter().zip(poses) {
             t.push(stamp, pose)?;
         }
@@ -102,11 +89,7 @@ impl Trajectory {
         if let Some(&previous) = self.stamps.last()
             && stamp < previous
         {
-            return Err(TrajectoryError::Decreasing {
-                index,
-                stamp,
-                previous,
-            });
+            return Err(TrajectoryError::Decreasing { index, stamp, previous });
         }
         self.stamps.push(stamp);
         self.poses.push(t_world_cam);
@@ -133,10 +116,7 @@ impl Trajectory {
 
     /// Camera positions in the world frame (the translations of the poses).
     pub fn positions(&self) -> Vec<Point3<f64>> {
-        self.poses
-            .iter()
-            .map(|p| Point3::from(p.translation.vector))
-            .collect()
+        self.poses.iter().map(|p| Point3::from(p.translation.vector)).collect()
     }
 
     /// `(stamp, T_world_cam)` pairs in time order.
@@ -168,20 +148,14 @@ impl fmt::Display for LineError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             Self::ColumnCount { found } => {
-                write!(
-                    f,
-                    "expected 8 values `timestamp tx ty tz qx qy qz qw`, found {found}"
-                )
+                write!(f, "expected 8 values `timestamp tx ty tz qx qy qz qw`, found {found}")
             }
             Self::NotANumber { column, text } => write!(f, "{column} `{text}` is not a number"),
             Self::NonFinite { column, text } => {
                 write!(f, "{column} is `{text}`, not a finite number")
             }
             Self::ZeroQuaternion { norm } => {
-                write!(
-                    f,
-                    "quaternion (qx qy qz qw) has norm {norm:e}, too small to normalise"
-                )
+                write!(f, "quaternion (qx qy qz qw) has norm {norm:e}, too small to normalise")
             }
             Self::NotUtf8 => write!(f, "not valid UTF-8 text"),
         }
@@ -198,11 +172,7 @@ pub enum TumError {
         source: io::Error,
     },
     #[error("{}:{line}: {kind}", name(file))]
-    Line {
-        file: Option<PathBuf>,
-        line: usize,
-        kind: LineError,
-    },
+    Line { file: Option<PathBuf>, line: usize, kind: LineError },
     #[error("{}: no poses in the file (only comments or blank lines)", name(file))]
     Empty { file: Option<PathBuf> },
 }
@@ -218,9 +188,7 @@ impl TumError {
 
     pub fn file(&self) -> Option<&Path> {
         match self {
-            Self::Io { file, .. } | Self::Line { file, .. } | Self::Empty { file } => {
-                file.as_deref()
-            }
+            Self::Io { file, .. } | Self::Line { file, .. } | Self::Empty { file } => file.as_deref(),
         }
     }
 }
@@ -238,21 +206,13 @@ const COLUMNS: [&str; 8] = ["timestamp", "tx", "ty", "tz", "qx", "qy", "qz", "qw
 fn parse_line(text: &str) -> Result<(f64, Isometry3<f64>), LineError> {
     let fields: Vec<&str> = text.split_whitespace().collect();
     if fields.len() != COLUMNS.len() {
-        return Err(LineError::ColumnCount {
-            found: fields.len(),
-        });
+        return Err(LineError::ColumnCount { found: fields.len() });
     }
     let mut v = [0.0f64; 8];
     for (k, (field, column)) in fields.iter().zip(COLUMNS).enumerate() {
-        let x: f64 = field.parse().map_err(|_| LineError::NotANumber {
-            column,
-            text: (*field).to_owned(),
-        })?;
+        let x: f64 = field.parse().map_err(|_| LineError::NotANumber { column, text: (*field).to_owned() })?;
         if !x.is_finite() {
-            return Err(LineError::NonFinite {
-                column,
-                text: (*field).to_owned(),
-            });
+            return Err(LineError::NonFinite { column, text: (*field).to_owned() });
         }
         v[k] = x;
     }
@@ -262,44 +222,25 @@ fn parse_line(text: &str) -> Result<(f64, Isometry3<f64>), LineError> {
         return Err(LineError::ZeroQuaternion { norm });
     }
     let rotation = UnitQuaternion::new_unchecked(q / norm);
-    Ok((
-        v[0],
-        Isometry3::from_parts(Translation3::new(v[1], v[2], v[3]), rotation),
-    ))
+    Ok((v[0], Isometry3::from_parts(Translation3::new(v[1], v[2], v[3]), rotation)))
 }
 
 /// Reads a TUM trajectory from `reader`; `file` names the source in errors.
-pub fn read_tum_from(
-    mut reader: impl BufRead,
-    file: Option<&Path>,
-) -> Result<Trajectory, TumError> {
+pub fn read_tum_from(mut reader: impl BufRead, file: Option<&Path>) -> Result<Trajectory, TumError> {
     let file_buf = || file.map(Path::to_path_buf);
-    let line_err = |line, kind| TumError::Line {
-        file: file_buf(),
-        line,
-        kind,
-    };
+    let line_err = |line, kind| TumError::Line { file: file_buf(), line, kind };
     let mut rows: Vec<(f64, Isometry3<f64>)> = Vec::new();
     let mut buf = Vec::new();
     let mut line_no = 0usize;
     loop {
         buf.clear();
-        let n = reader
-            .read_until(b'\n', &mut buf)
-            .map_err(|source| TumError::Io {
-                file: file_buf(),
-                source,
-            })?;
+        let n = reader.read_until(b'\n', &mut buf).map_err(|source| TumError::Io { file: file_buf(), source })?;
         if n == 0 {
             break;
         }
         line_no += 1;
         let text = std::str::from_utf8(&buf).map_err(|_| line_err(line_no, LineError::NotUtf8))?;
-        let text = if line_no == 1 {
-            text.trim_start_matches('\u{feff}')
-        } else {
-            text
-        };
+        let text = if line_no == 1 { text.trim_start_matches('\u{feff}') } else { text };
         let trimmed = text.trim();
         if trimmed.is_empty() || trimmed.starts_with('#') {
             continue;
@@ -312,10 +253,7 @@ pub fn read_tum_from(
     }
     // Stable, so poses sharing a stamp stay in file order, as evo sees them.
     rows.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let mut traj = Trajectory {
-        stamps: Vec::with_capacity(rows.len()),
-        poses: Vec::with_capacity(rows.len()),
-    };
+    let mut traj = Trajectory { stamps: Vec::with_capacity(rows.len()), poses: Vec::with_capacity(rows.len()) };
     for (stamp, pose) in rows {
         traj.stamps.push(stamp);
         traj.poses.push(pose);
@@ -326,10 +264,7 @@ pub fn read_tum_from(
 /// Reads a TUM trajectory file (see the module docs for what is accepted).
 pub fn read_tum(path: impl AsRef<Path>) -> Result<Trajectory, TumError> {
     let path = path.as_ref();
-    let f = std::fs::File::open(path).map_err(|source| TumError::Io {
-        file: Some(path.to_path_buf()),
-        source,
-    })?;
+    let f = std::fs::File::open(path).map_err(|source| TumError::Io { file: Some(path.to_path_buf()), source })?;
     read_tum_from(io::BufReader::new(f), Some(path))
 }
 
@@ -344,11 +279,7 @@ pub fn write_tum_to(mut w: impl Write, traj: &Trajectory) -> io::Result<()> {
     for (stamp, pose) in traj.iter() {
         let t: &Vector3<f64> = &pose.translation.vector;
         let q = pose.rotation.quaternion();
-        writeln!(
-            w,
-            "{stamp} {} {} {} {} {} {} {}",
-            t.x, t.y, t.z, q.i, q.j, q.k, q.w
-        )?;
+        writeln!(w, "{stamp} {} {} {} {} {} {} {}", t.x, t.y, t.z, q.i, q.j, q.k, q.w)?;
     }
     w.flush()
 }
@@ -356,10 +287,7 @@ pub fn write_tum_to(mut w: impl Write, traj: &Trajectory) -> io::Result<()> {
 /// Writes `traj` to a TUM file at `path` (created or truncated).
 pub fn write_tum(path: impl AsRef<Path>, traj: &Trajectory) -> Result<(), TumError> {
     let path = path.as_ref();
-    let io_err = |source| TumError::Io {
-        file: Some(path.to_path_buf()),
-        source,
-    };
+    let io_err = |source| TumError::Io { file: Some(path.to_path_buf()), source };
     let f = std::fs::File::create(path).map_err(io_err)?;
     write_tum_to(io::BufWriter::new(f), traj).map_err(io_err)
 }
@@ -379,12 +307,7 @@ pub fn format_tum(traj: &Trajectory) -> String {
 /// When `stamps_2` is sorted (non-decreasing) this is evo's binary search, ties between an earlier and a
 /// later neighbour going to the earlier one; otherwise it is evo's linear fallback, ties going to the
 /// lowest index.
-pub fn matching_time_indices(
-    stamps_1: &[f64],
-    stamps_2: &[f64],
-    max_diff: f64,
-    offset_2: f64,
-) -> Vec<(usize, usize)> {
+pub fn matching_time_indices(stamps_1: &[f64], stamps_2: &[f64], max_diff: f64, offset_2: f64) -> Vec<(usize, usize)> {
     let stamps_2: Vec<f64> = stamps_2.iter().map(|s| s + offset_2).collect();
     let mut pairs = Vec::new();
     let (Some(&first_2), Some(&last_2)) = (stamps_2.first(), stamps_2.last()) else {
@@ -416,11 +339,7 @@ pub fn matching_time_indices(
         let upper = stamps_2.partition_point(|&s| s <= s1).min(n2 - 1);
         // diff_ub is negative when s1 is past the last stamp, which then always wins, as in evo.
         let diff_ub = stamps_2[upper] - s1;
-        let diff_lb = if upper > 0 {
-            s1 - stamps_2[upper - 1]
-        } else {
-            f64::INFINITY
-        };
+        let diff_lb = if upper > 0 { s1 - stamps_2[upper - 1] } else { f64::INFINITY };
         let best = if diff_ub <= max_diff && diff_ub < diff_lb {
             upper
         } else if diff_lb <= max_diff && diff_lb <= diff_ub {
@@ -439,12 +358,7 @@ pub fn matching_time_indices(
 /// Like evo, the search runs from the trajectory with fewer poses (the second one on a tie), so every
 /// pose of the shorter trajectory is used at most once while one pose of the longer may serve two; the
 /// pairs come in the time order of the shorter trajectory. May be empty.
-pub fn associate(
-    first: &Trajectory,
-    second: &Trajectory,
-    max_diff: f64,
-    offset_2: f64,
-) -> Vec<(usize, usize)> {
+pub fn associate(first: &Trajectory, second: &Trajectory, max_diff: f64, offset_2: f64) -> Vec<(usize, usize)> {
     if second.len() > first.len() {
         matching_time_indices(first.stamps(), second.stamps(), max_diff, offset_2)
     } else {
@@ -461,34 +375,24 @@ mod tests {
     use crate::se3::so3_exp;
 
     fn pose(x: f64, angle: f64) -> Isometry3<f64> {
-        Isometry3::from_parts(
-            Translation3::new(x, -2.0 * x, 0.5),
-            so3_exp(&Vector3::new(0.1, angle, -0.3)),
-        )
+        Isometry3::from_parts(Translation3::new(x, -2.0 * x, 0.5), so3_exp(&Vector3::new(0.1, angle, -0.3)))
     }
 
     fn traj(stamps: &[f64]) -> Trajectory {
-        Trajectory::from_parts(
-            stamps.to_vec(),
-            stamps.iter().map(|&s| pose(s, 0.01 * s)).collect(),
-        )
-        .unwrap()
+        Trajectory::from_parts(stamps.to_vec(), stamps.iter().map(|&s| pose(s, 0.01 * s)).collect()).unwrap()
     }
 
     fn line_error(text: &str) -> (usize, LineError) {
         match parse_tum(text) {
-            Err(TumError::Line {
-                line,
-                kind,
-                file: None,
-            }) => (line, kind),
+            Err(TumError::Line { line, kind, file: None }) => (line, kind),
             other => panic!("expected a line error, got {other:?}"),
         }
     }
 
     #[test]
     fn parses_comments_blank_lines_and_normalises_quaternions() {
-        let text = "\u{feff}# header\n\n1.5 1 2 3 0 0 0 2\n  # indented comment\n\t\n2.5\t4 5 6  0 0 3 4\n3.5 7 8 9 0 0 0 -1";
+        let text =
+            "\u{feff}# header\n\n1.5 1 2 3 0 0 0 2\n  # indented comment\n\t\n2.5\t4 5 6  0 0 3 4\n3.5 7 8 9 0 0 0 -1";
         let t = parse_tum(text).unwrap();
         assert_eq!(t.stamps(), &[1.5, 2.5, 3.5]);
         assert_eq!(t.poses()[0].translation.vector, Vector3::new(1.0, 2.0, 3.0));
@@ -500,18 +404,12 @@ mod tests {
 
     #[test]
     fn keeps_duplicate_stamps_in_file_order() {
-        let t = parse_tum(
-            "5 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n# c\n3 0 0 0 0 0 0 1\n1.0 2 0 0 0 0 0 1\n",
-        )
-        .unwrap();
+        let t = parse_tum("5 0 0 0 0 0 0 1\n1 1 0 0 0 0 0 1\n# c\n3 0 0 0 0 0 0 1\n1.0 2 0 0 0 0 0 1\n").unwrap();
         assert_eq!(t.stamps(), &[1.0, 1.0, 3.0, 5.0]);
         assert_eq!(t.poses()[0].translation.x, 1.0);
         assert_eq!(t.poses()[1].translation.x, 2.0);
         // Association sees both copies the way evo does: the first from below, the last from above.
-        assert_eq!(
-            matching_time_indices(&[0.995, 1.0, 1.004], t.stamps(), 0.01, 0.0),
-            vec![(0, 0), (1, 1), (2, 1)]
-        );
+        assert_eq!(matching_time_indices(&[0.995, 1.0, 1.004], t.stamps(), 0.01, 0.0), vec![(0, 0), (1, 1), (2, 1)]);
     }
 
     #[test]
@@ -525,50 +423,16 @@ mod tests {
     #[test]
     fn every_line_error_names_its_line() {
         let ok = "1 0 0 0 0 0 0 1\n";
-        let non_finite = |column, text: &str| LineError::NonFinite {
-            column,
-            text: text.into(),
-        };
+        let non_finite = |column, text: &str| LineError::NonFinite { column, text: text.into() };
         let cases = [
-            (
-                format!("# c\n{ok}2 0 0 0 0 0 1\n"),
-                3,
-                LineError::ColumnCount { found: 7 },
-            ),
-            (
-                format!("{ok}2 0 0 0 0 0 0 1 9\n"),
-                2,
-                LineError::ColumnCount { found: 9 },
-            ),
-            (
-                format!("{ok}\n2 0 0 x 0 0 0 1\n"),
-                3,
-                LineError::NotANumber {
-                    column: "tz",
-                    text: "x".into(),
-                },
-            ),
-            (
-                format!("{ok}2 0 0 0 0 0 0 nan\n"),
-                2,
-                non_finite("qw", "nan"),
-            ),
-            (
-                format!("inf 0 0 0 0 0 0 1\n{ok}"),
-                1,
-                non_finite("timestamp", "inf"),
-            ),
+            (format!("# c\n{ok}2 0 0 0 0 0 1\n"), 3, LineError::ColumnCount { found: 7 }),
+            (format!("{ok}2 0 0 0 0 0 0 1 9\n"), 2, LineError::ColumnCount { found: 9 }),
+            (format!("{ok}\n2 0 0 x 0 0 0 1\n"), 3, LineError::NotANumber { column: "tz", text: "x".into() }),
+            (format!("{ok}2 0 0 0 0 0 0 nan\n"), 2, non_finite("qw", "nan")),
+            (format!("inf 0 0 0 0 0 0 1\n{ok}"), 1, non_finite("timestamp", "inf")),
             // Overflows to infinity when parsed.
-            (
-                format!("{ok}2 0 0 0 -1e400 0 0 1\n"),
-                2,
-                non_finite("qx", "-1e400"),
-            ),
-            (
-                format!("{ok}2 0 0 0 0 0 0 0\n"),
-                2,
-                LineError::ZeroQuaternion { norm: 0.0 },
-            ),
+            (format!("{ok}2 0 0 0 -1e400 0 0 1\n"), 2, non_finite("qx", "-1e400")),
+            (format!("{ok}2 0 0 0 0 0 0 0\n"), 2, LineError::ZeroQuaternion { norm: 0.0 }),
         ];
         for (text, line, kind) in cases {
             assert_eq!(line_error(&text), (line, kind), "{text:?}");
@@ -577,17 +441,10 @@ mod tests {
         assert!(parse_tum("1 0 0 0 0 0 0 1 \n").is_ok());
         let bad_utf8 = [ok.as_bytes(), b"2 0 0 0 0 0 0 \xff\n"].concat();
         match read_tum_from(&bad_utf8[..], None) {
-            Err(TumError::Line {
-                line: 2,
-                kind: LineError::NotUtf8,
-                ..
-            }) => {}
+            Err(TumError::Line { line: 2, kind: LineError::NotUtf8, .. }) => {}
             other => panic!("{other:?}"),
         }
-        assert!(matches!(
-            parse_tum("# only\n\n"),
-            Err(TumError::Empty { file: None })
-        ));
+        assert!(matches!(parse_tum("# only\n\n"), Err(TumError::Empty { file: None })));
     }
 
     #[test]
@@ -600,10 +457,7 @@ mod tests {
         assert_eq!(err.line(), Some(3));
         assert_eq!(err.file(), Some(path.as_path()));
         let msg = err.to_string();
-        assert!(
-            msg.starts_with(&format!("{}:3: expected 8 values", path.display())),
-            "{msg}"
-        );
+        assert!(msg.starts_with(&format!("{}:3: expected 8 values", path.display())), "{msg}");
         let missing = dir.join("missing.txt");
         let msg = read_tum(&missing).unwrap_err().to_string();
         assert!(msg.contains("missing.txt"), "{msg}");
@@ -618,10 +472,7 @@ mod tests {
                 Translation3::new(1.0 / 3.0, -1e-20, 12345.678901234567),
                 so3_exp(&Vector3::new(0.1, 0.2, 3.0)),
             ),
-            Isometry3::from_parts(
-                Translation3::new(0.0, -0.0, 1e300),
-                UnitQuaternion::identity(),
-            ),
+            Isometry3::from_parts(Translation3::new(0.0, -0.0, 1e300), UnitQuaternion::identity()),
             pose(0.7, 3.1),
         ];
         let t = Trajectory::from_parts(stamps.to_vec(), poses).unwrap();
@@ -644,33 +495,17 @@ mod tests {
         let p = pose(0.0, 0.0);
         assert_eq!(
             Trajectory::from_parts(vec![1.0, 0.5], vec![p, p]),
-            Err(TrajectoryError::Decreasing {
-                index: 1,
-                stamp: 0.5,
-                previous: 1.0
-            })
+            Err(TrajectoryError::Decreasing { index: 1, stamp: 0.5, previous: 1.0 })
         );
-        assert_eq!(
-            Trajectory::from_parts(vec![1.0, 1.0], vec![p, p]).map(|t| t.len()),
-            Ok(2)
-        );
+        assert_eq!(Trajectory::from_parts(vec![1.0, 1.0], vec![p, p]).map(|t| t.len()), Ok(2));
         assert_eq!(
             Trajectory::from_parts(vec![1.0], vec![p, p]),
-            Err(TrajectoryError::LengthMismatch {
-                stamps: 1,
-                poses: 2
-            })
+            Err(TrajectoryError::LengthMismatch { stamps: 1, poses: 2 })
         );
         let mut t = Trajectory::new();
-        assert!(matches!(
-            t.push(f64::NAN, p),
-            Err(TrajectoryError::NonFiniteStamp { index: 0, .. })
-        ));
+        assert!(matches!(t.push(f64::NAN, p), Err(TrajectoryError::NonFiniteStamp { index: 0, .. })));
         let bad = Isometry3::from_parts(Translation3::new(f64::INFINITY, 0.0, 0.0), p.rotation);
-        assert_eq!(
-            t.push(0.0, bad),
-            Err(TrajectoryError::NonFinitePose { index: 0 })
-        );
+        assert_eq!(t.push(0.0, bad), Err(TrajectoryError::NonFinitePose { index: 0 }));
         t.push(0.0, p).unwrap();
         assert_eq!(t.len(), 1);
     }
@@ -688,20 +523,11 @@ mod tests {
         // A tie between neighbours goes to the earlier one.
         assert_eq!(matching_time_indices(&[2.5], &s2, 1.0, 0.0), vec![(0, 1)]);
         // One second-list stamp can serve several first-list stamps.
-        assert_eq!(
-            matching_time_indices(&[2.999, 3.001], &s2, 0.01, 0.0),
-            vec![(0, 2), (1, 2)]
-        );
+        assert_eq!(matching_time_indices(&[2.999, 3.001], &s2, 0.01, 0.0), vec![(0, 2), (1, 2)]);
         // Offset is added to the second list.
-        assert_eq!(
-            matching_time_indices(&[11.0, 12.0], &s2, 0.01, 10.0),
-            vec![(0, 0), (1, 1)]
-        );
+        assert_eq!(matching_time_indices(&[11.0, 12.0], &s2, 0.01, 10.0), vec![(0, 0), (1, 1)]);
         // Before the first and after the last stamp.
-        assert_eq!(
-            matching_time_indices(&[0.991, 4.009], &s2, 0.01, 0.0),
-            vec![(0, 0), (1, 3)]
-        );
+        assert_eq!(matching_time_indices(&[0.991, 4.009], &s2, 0.01, 0.0), vec![(0, 0), (1, 3)]);
         assert!(matching_time_indices(&[1.0], &[], 0.01, 0.0).is_empty());
     }
 
@@ -709,28 +535,17 @@ mod tests {
     fn matching_with_unsorted_and_duplicate_second_stamps() {
         // Unsorted: evo's linear search, nearest overall, ties to the lowest index.
         let s2 = [3.0, 1.0, 2.0, 1.0];
-        assert_eq!(
-            matching_time_indices(&[1.001, 2.0, 2.995, 5.0], &s2, 0.01, 0.0),
-            vec![(0, 1), (1, 2), (2, 0)]
-        );
+        assert_eq!(matching_time_indices(&[1.001, 2.0, 2.995, 5.0], &s2, 0.01, 0.0), vec![(0, 1), (1, 2), (2, 0)]);
         // Sorted with duplicates: binary search lands on the last copy, as numpy's searchsorted does.
         let s2 = [1.0, 2.0, 2.0, 3.0];
-        assert_eq!(
-            matching_time_indices(&[2.0, 2.001], &s2, 0.01, 0.0),
-            vec![(0, 2), (1, 2)]
-        );
+        assert_eq!(matching_time_indices(&[2.0, 2.001], &s2, 0.01, 0.0), vec![(0, 2), (1, 2)]);
         // Both paths agree when there are no ties.
         let sorted = [0.0, 0.1, 0.25, 0.4, 0.55];
         let shuffled = [0.4, 0.0, 0.55, 0.1, 0.25];
         let queries = [0.01, 0.12, 0.3, 0.41, 0.6];
-        let a: Vec<f64> = matching_time_indices(&queries, &sorted, 0.05, 0.0)
-            .iter()
-            .map(|&(_, j)| sorted[j])
-            .collect();
-        let b: Vec<f64> = matching_time_indices(&queries, &shuffled, 0.05, 0.0)
-            .iter()
-            .map(|&(_, j)| shuffled[j])
-            .collect();
+        let a: Vec<f64> = matching_time_indices(&queries, &sorted, 0.05, 0.0).iter().map(|&(_, j)| sorted[j]).collect();
+        let b: Vec<f64> =
+            matching_time_indices(&queries, &shuffled, 0.05, 0.0).iter().map(|&(_, j)| shuffled[j]).collect();
         assert_eq!(a, b);
         assert_eq!(a, vec![0.0, 0.1, 0.25, 0.4, 0.55]);
     }
@@ -753,12 +568,8 @@ mod tests {
     #[test]
     fn association_of_a_file_with_unsorted_stamps() {
         // The reader sorts, so association sees sorted stamps and pairs in time order.
-        let gt = parse_tum(
-            "0.3 3 0 0 0 0 0 1\n0.1 1 0 0 0 0 0 1\n0.2 2 0 0 0 0 0 1\n0.4 4 0 0 0 0 0 1\n",
-        )
-        .unwrap();
-        let est =
-            parse_tum("0.405 4 0 0 0 0 0 1\n0.205 2 0 0 0 0 0 1\n0.105 1 0 0 0 0 0 1\n").unwrap();
+        let gt = parse_tum("0.3 3 0 0 0 0 0 1\n0.1 1 0 0 0 0 0 1\n0.2 2 0 0 0 0 0 1\n0.4 4 0 0 0 0 0 1\n").unwrap();
+        let est = parse_tum("0.405 4 0 0 0 0 0 1\n0.205 2 0 0 0 0 0 1\n0.105 1 0 0 0 0 0 1\n").unwrap();
         let pairs = associate(&gt, &est, 0.01, 0.0);
         assert_eq!(pairs, vec![(0, 0), (1, 1), (3, 2)]);
         for (i, j) in pairs {

@@ -8,10 +8,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn af_eval(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_af-eval"))
-        .args(args)
-        .output()
-        .expect("run af-eval")
+    Command::new(env!("CARGO_BIN_EXE_af-eval")).args(args).output().expect("run af-eval")
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -30,11 +27,7 @@ fn write_pair(dir: &Path) -> (String, String) {
         )
     };
     let gt_stamps: Vec<f64> = (0..400).map(|i| 1000.0 + i as f64 * 0.01).collect();
-    let gt = Trajectory::from_parts(
-        gt_stamps.clone(),
-        gt_stamps.iter().map(|&t| pose(t - 1000.0)).collect(),
-    )
-    .unwrap();
+    let gt = Trajectory::from_parts(gt_stamps.clone(), gt_stamps.iter().map(|&t| pose(t - 1000.0)).collect()).unwrap();
     let est_stamps: Vec<f64> = (0..100).map(|k| 1000.003 + k as f64 * 0.03).collect();
     let est_poses = (0..100)
         .map(|k| {
@@ -66,24 +59,13 @@ fn eval_cli_prints_one_line_with_known_values() {
 
     // Unaligned: half the poses are 1 cm off, the others exact.
     let out = af_eval(&["ate", "--gt", &gt, "--est", &est, "--align", "none"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
     assert_eq!(text.lines().count(), 1);
     let line = text.trim();
     assert!(line.starts_with("ate rmse="), "{line}");
-    let keys: Vec<&str> = line
-        .split_whitespace()
-        .skip(1)
-        .map(|f| f.split('=').next().unwrap())
-        .collect();
-    assert_eq!(
-        keys,
-        ["rmse", "mean", "median", "std", "min", "max", "pairs"]
-    );
+    let keys: Vec<&str> = line.split_whitespace().skip(1).map(|f| f.split('=').next().unwrap()).collect();
+    assert_eq!(keys, ["rmse", "mean", "median", "std", "min", "max", "pairs"]);
     assert_eq!(field(line, "pairs"), 100.0);
     assert!((field(line, "rmse") - 0.01 / 2f64.sqrt()).abs() < 1e-9);
     assert!((field(line, "mean") - 0.005).abs() < 1e-9);
@@ -92,38 +74,25 @@ fn eval_cli_prints_one_line_with_known_values() {
     assert!(field(line, "min").abs() < 1e-9 && (field(line, "max") - 0.01).abs() < 1e-9);
 
     // RPE, delta 2 frames: pairs (0,2), (2,4), ... all between unbiased poses, so zero error.
-    let out = af_eval(&[
-        "rpe", "--gt", &gt, "--est", &est, "--delta", "2", "--align", "none",
-    ]);
+    let out = af_eval(&["rpe", "--gt", &gt, "--est", &est, "--delta", "2", "--align", "none"]);
     let line = String::from_utf8(out.stdout).unwrap();
     assert!(line.starts_with("rpe rmse="), "{line}");
     assert_eq!(field(&line, "pairs"), 49.0);
     assert!(field(&line, "max") < 1e-9);
     // Delta 1: every pair joins a biased and an unbiased pose, 1 cm each.
-    let out = af_eval(&[
-        "rpe", "--gt", &gt, "--est", &est, "--align", "none", "--json",
-    ]);
+    let out = af_eval(&["rpe", "--gt", &gt, "--est", &est, "--align", "none", "--json"]);
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["pairs"], 99);
     assert_eq!(v["delta"], 1);
-    assert!(
-        (v["min"].as_f64().unwrap() - 0.01).abs() < 1e-9
-            && (v["max"].as_f64().unwrap() - 0.01).abs() < 1e-9
-    );
+    assert!((v["min"].as_f64().unwrap() - 0.01).abs() < 1e-9 && (v["max"].as_f64().unwrap() - 0.01).abs() < 1e-9);
 
     // Default max-dt is evo's 0.01 s; at 2 ms nothing associates (estimate is 3 ms late).
     let out = af_eval(&["ate", "--gt", &gt, "--est", &est, "--max-dt", "0.002"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("no matching timestamps"));
     // ... unless the offset undoes the delay.
-    let out = af_eval(&[
-        "ate", "--gt", &gt, "--est", &est, "--max-dt", "0.002", "--offset", "-0.003",
-    ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = af_eval(&["ate", "--gt", &gt, "--est", &est, "--max-dt", "0.002", "--offset", "-0.003"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
@@ -132,27 +101,11 @@ fn eval_cli_bad_files_exit_2_naming_file_and_line() {
     let dir = temp_dir("bad");
     let (gt, _) = write_pair(&dir);
     let cases = [
-        (
-            "# header\n1 0 0 0 0 0 0 1\n2 0 0 0 0 0 1\n",
-            3,
-            "expected 8 values",
-        ),
-        (
-            "1 0 0 0 0 0 0 1\n\n2 0 0 0 0 0 0 nan\n",
-            3,
-            "not a finite number",
-        ),
+        ("# header\n1 0 0 0 0 0 0 1\n2 0 0 0 0 0 1\n", 3, "expected 8 values"),
+        ("1 0 0 0 0 0 0 1\n\n2 0 0 0 0 0 0 nan\n", 3, "not a finite number"),
         ("1 0 0 0 0 0 0 1\n2 0 0 0 zero 0 0 1\n", 2, "not a number"),
-        (
-            "1 0 0 0 0 0 0 1\n2 0 0 0 0 0 0 0\n",
-            2,
-            "too small to normalise",
-        ),
-        (
-            "\u{feff}1 0 0 0 0 0 0 1\n2 0 0 0 0 0 0 1\n2.5 0 0 0 0 0 0 1 0\n",
-            3,
-            "found 9",
-        ),
+        ("1 0 0 0 0 0 0 1\n2 0 0 0 0 0 0 0\n", 2, "too small to normalise"),
+        ("\u{feff}1 0 0 0 0 0 0 1\n2 0 0 0 0 0 0 1\n2.5 0 0 0 0 0 0 1 0\n", 3, "found 9"),
     ];
     for (k, (text, line, what)) in cases.iter().enumerate() {
         let path = dir.join(format!("bad{k}.txt"));
@@ -181,17 +134,7 @@ fn eval_cli_bad_files_exit_2_naming_file_and_line() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("at least 3"));
     // Usage errors exit 2 as well (clap), e.g. an unknown alignment or a zero delta.
-    assert_eq!(
-        af_eval(&["ate", "--gt", &gt, "--est", &gt, "--align", "affine"])
-            .status
-            .code(),
-        Some(2)
-    );
-    assert_eq!(
-        af_eval(&["rpe", "--gt", &gt, "--est", &gt, "--delta", "0"])
-            .status
-            .code(),
-        Some(2)
-    );
+    assert_eq!(af_eval(&["ate", "--gt", &gt, "--est", &gt, "--align", "affine"]).status.code(), Some(2));
+    assert_eq!(af_eval(&["rpe", "--gt", &gt, "--est", &gt, "--delta", "0"]).status.code(), Some(2));
     std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -350,22 +350,10 @@ fn paths(case: &Case) -> Option<(PathBuf, PathBuf)> {
 fn compute(case: &Case, gt: &PathBuf, est: &PathBuf) -> ErrorStats {
     let gt = read_tum(gt).unwrap_or_else(|e| panic!("{e}"));
     let est = read_tum(est).unwrap_or_else(|e| panic!("{e}"));
-    let eval = EvalOptions {
-        align: case.align,
-        max_diff: case.max_diff,
-        offset: 0.0,
-    };
+    let eval = EvalOptions { align: case.align, max_diff: case.max_diff, offset: 0.0 };
     let result = match case.metric {
         Metric::Ate => metrics::ate(&gt, &est, &eval),
-        Metric::Rpe(delta) => metrics::rpe(
-            &gt,
-            &est,
-            &RpeOptions {
-                eval,
-                delta,
-                all_pairs: false,
-            },
-        ),
+        Metric::Rpe(delta) => metrics::rpe(&gt, &est, &RpeOptions { eval, delta, all_pairs: false }),
     };
     result.unwrap_or_else(|e| panic!("{}: {e}", case.evo)).stats
 }
@@ -374,12 +362,7 @@ fn check(case: &Case, got: [f64; 6], pairs: usize, tol: f64) {
     const NAMES: [&str; 6] = ["rmse", "mean", "median", "std", "min", "max"];
     assert_eq!(pairs, case.pairs, "{}: pair count", case.evo);
     for ((name, g), want) in NAMES.iter().zip(got).zip(case.stats) {
-        assert!(
-            (g - want).abs() <= tol,
-            "{}: {name} = {g}, evo {want} (diff {:e})",
-            case.evo,
-            g - want
-        );
+        assert!((g - want).abs() <= tol, "{}: {name} = {g}, evo {want} (diff {:e})", case.evo, g - want);
     }
 }
 
@@ -388,12 +371,7 @@ fn run_cases(filter: impl Fn(&Case) -> bool) {
     for case in CASES.iter().filter(|c| filter(c)) {
         let Some((gt, est)) = paths(case) else { return };
         let s = compute(case, &gt, &est);
-        check(
-            case,
-            [s.rmse, s.mean, s.median, s.std, s.min, s.max],
-            s.pairs,
-            TIGHT,
-        );
+        check(case, [s.rmse, s.mean, s.median, s.std, s.min, s.max], s.pairs, TIGHT);
         ran += 1;
     }
     assert!(ran > 0, "no case selected");
@@ -413,18 +391,9 @@ fn eval_rpe_matches_evo_rpe() {
 fn parse_line(line: &str, metric: &str) -> ([f64; 6], usize) {
     let mut fields = line.split_whitespace();
     assert_eq!(fields.next(), Some(metric), "{line}");
-    let kv: std::collections::HashMap<&str, &str> =
-        fields.filter_map(|f| f.split_once('=')).collect();
-    let get = |k: &str| -> f64 {
-        kv.get(k)
-            .unwrap_or_else(|| panic!("{k} missing in {line}"))
-            .parse()
-            .unwrap()
-    };
-    (
-        ["rmse", "mean", "median", "std", "min", "max"].map(get),
-        get("pairs") as usize,
-    )
+    let kv: std::collections::HashMap<&str, &str> = fields.filter_map(|f| f.split_once('=')).collect();
+    let get = |k: &str| -> f64 { kv.get(k).unwrap_or_else(|| panic!("{k} missing in {line}")).parse().unwrap() };
+    (["rmse", "mean", "median", "std", "min", "max"].map(get), get("pairs") as usize)
 }
 
 #[test]
@@ -439,32 +408,19 @@ fn eval_af_eval_binary_matches_evo() {
         "evo_rpe tum fr2_desk_groundtruth.txt fr2_desk_ORB.txt",
     ];
     for suffix in selected {
-        let case = CASES
-            .iter()
-            .find(|c| c.evo.ends_with(suffix))
-            .expect("selected case exists");
+        let case = CASES.iter().find(|c| c.evo.ends_with(suffix)).expect("selected case exists");
         let Some((gt, est)) = paths(case) else { return };
         let (sub, delta) = match case.metric {
             Metric::Ate => ("ate", None),
             Metric::Rpe(d) => ("rpe", Some(d)),
         };
         let mut cmd = Command::new(bin);
-        cmd.arg(sub)
-            .arg("--gt")
-            .arg(&gt)
-            .arg("--est")
-            .arg(&est)
-            .args(["--align", case.align.as_str()]);
+        cmd.arg(sub).arg("--gt").arg(&gt).arg("--est").arg(&est).args(["--align", case.align.as_str()]);
         if let Some(d) = delta {
             cmd.args(["--delta", &d.to_string()]);
         }
         let out = cmd.output().expect("run af-eval");
-        assert!(
-            out.status.success(),
-            "{}: {}",
-            case.evo,
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert!(out.status.success(), "{}: {}", case.evo, String::from_utf8_lossy(&out.stderr));
         let stdout = String::from_utf8(out.stdout).unwrap();
         assert_eq!(stdout.lines().count(), 1, "exactly one line: {stdout}");
         let (stats, pairs) = parse_line(stdout.trim(), sub);
@@ -474,10 +430,7 @@ fn eval_af_eval_binary_matches_evo() {
         let out = cmd.arg("--json").output().expect("run af-eval --json");
         assert!(out.status.success());
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-        let get = |k: &str| {
-            v[k].as_f64()
-                .unwrap_or_else(|| panic!("{k} missing in {v}"))
-        };
+        let get = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing in {v}"));
         let stats = ["rmse", "mean", "median", "std", "min", "max"].map(get);
         check(case, stats, v["pairs"].as_u64().unwrap() as usize, TIGHT);
         assert_eq!(v["metric"], sub);

@@ -100,7 +100,10 @@ fn ids_must_increase() {
     let limits = Limits::default();
     let mut w = LogWriter::create(&dir.join("b.afkl"), "rover1", &hello(), &limits).unwrap();
     w.append(KeyframeId { epoch: 1, seq: 0 }, &keyframe(1, 0)).unwrap();
-    assert!(matches!(w.append(KeyframeId { epoch: 0, seq: 5 }, &keyframe(2, 5)), Err(LogError::Content { record: 2, .. })));
+    assert!(matches!(
+        w.append(KeyframeId { epoch: 0, seq: 5 }, &keyframe(2, 5)),
+        Err(LogError::Content { record: 2, .. })
+    ));
 }
 
 fn tempdir() -> std::path::PathBuf {

@@ -1,8 +1,6 @@
 //! PLY writer/reader round trips and rejection of malformed files.
 
-use af_common::ply::{
-    PlyError, PlyFormat, PlyScalar, PointCloud, load_ply, read_ply, save_ply, write_ply,
-};
+use af_common::ply::{PlyError, PlyFormat, PlyScalar, PointCloud, load_ply, read_ply, save_ply, write_ply};
 
 /// A deterministic cloud with values that are not exactly representable as f32 (so Float vs Double matters).
 fn cloud(n: usize, colored: bool) -> PointCloud {
@@ -13,14 +11,8 @@ fn cloud(n: usize, colored: bool) -> PointCloud {
         state ^= state << 17;
         state
     };
-    let points = (0..n)
-        .map(|_| [0, 1, 2].map(|_| (next() % 2_000_000) as f64 / 1e5 - 10.0 + 1.0 / 3.0))
-        .collect();
-    let colors = colored.then(|| {
-        (0..n)
-            .map(|_| [0, 1, 2].map(|_| (next() % 256) as u8))
-            .collect()
-    });
+    let points = (0..n).map(|_| [0, 1, 2].map(|_| (next() % 2_000_000) as f64 / 1e5 - 10.0 + 1.0 / 3.0)).collect();
+    let colors = colored.then(|| (0..n).map(|_| [0, 1, 2].map(|_| (next() % 256) as u8)).collect());
     PointCloud { points, colors }
 }
 
@@ -52,16 +44,9 @@ fn every_encoding_round_trips() {
 
 #[test]
 fn binary_layout_is_packed_little_endian() {
-    let c = PointCloud {
-        points: vec![[1.0, -2.0, 0.5]],
-        colors: Some(vec![[10, 20, 30]]),
-    };
+    let c = PointCloud { points: vec![[1.0, -2.0, 0.5]], colors: Some(vec![[10, 20, 30]]) };
     let bytes = encode(&c, PlyFormat::BinaryLittleEndian, PlyScalar::Float);
-    let header_end = bytes
-        .windows(11)
-        .position(|w| w == b"end_header\n")
-        .unwrap()
-        + 11;
+    let header_end = bytes.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
     let header = std::str::from_utf8(&bytes[..header_end]).unwrap();
     assert!(header.contains("format binary_little_endian 1.0\n"));
     assert!(header.contains("property float x\nproperty float y\nproperty float z\n"));
@@ -119,10 +104,7 @@ fn malformed_files_are_rejected_with_a_location() {
     let mut broken: Vec<String> = lines.iter().map(|s| s.to_string()).collect();
     broken[header_lines + 3] = "1.0 abc 2.0 1 2 3".into();
     let e = read_err(broken.join("\n").as_bytes());
-    assert!(
-        e.contains("vertex 3") && e.contains(&format!("line {}", header_lines + 4)),
-        "{e}"
-    );
+    assert!(e.contains("vertex 3") && e.contains(&format!("line {}", header_lines + 4)), "{e}");
     // Colour out of uchar range.
     broken[header_lines + 3] = "1.0 1.0 2.0 1 256 3".into();
     assert!(read_err(broken.join("\n").as_bytes()).contains("bad green"));
@@ -131,10 +113,7 @@ fn malformed_files_are_rejected_with_a_location() {
     assert!(e.contains("vertex 4") && e.contains("announces 10"), "{e}");
     // Header problems name the header line.
     let e = read_err(b"ply\nformat binary_big_endian 1.0\nelement vertex 0\nend_header\n");
-    assert!(
-        e.contains("header line 2") && e.contains("binary_big_endian"),
-        "{e}"
-    );
+    assert!(e.contains("header line 2") && e.contains("binary_big_endian"), "{e}");
     let e = read_err(b"PLY\n");
     assert!(e.contains("header line 1"), "{e}");
     let e = read_err(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nend_header\n1 2\n");

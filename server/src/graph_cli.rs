@@ -6,8 +6,7 @@ use std::time::Instant;
 
 use af_graph::load::{AnyGraph, LoadedGraph, load};
 use af_graph::{
-    ErrorModel, GncOptions, GraphPose, Kernel, Method, Optimizer, OptimizerOptions, PoseGraph,
-    kernel::chi2_quantile,
+    ErrorModel, GncOptions, GraphPose, Kernel, Method, Optimizer, OptimizerOptions, PoseGraph, kernel::chi2_quantile,
 };
 use anyhow::Context;
 use clap::{Args, Subcommand, ValueEnum};
@@ -79,8 +78,7 @@ pub fn run(command: GraphCommand) -> anyhow::Result<()> {
 }
 
 fn optimize(args: &OptimizeArgs) -> anyhow::Result<()> {
-    let mut loaded =
-        load(&args.input).with_context(|| format!("cannot load {}", args.input.display()))?;
+    let mut loaded = load(&args.input).with_context(|| format!("cannot load {}", args.input.display()))?;
     let options = OptimizerOptions {
         method: match args.method {
             MethodArg::Lm => Method::LevenbergMarquardt,
@@ -100,9 +98,7 @@ fn optimize(args: &OptimizeArgs) -> anyhow::Result<()> {
         AnyGraph::Se3(g) => run_graph(g, &loaded, args, options)?,
     };
     loaded.graph = graph;
-    loaded
-        .write_g2o(&args.out)
-        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    loaded.write_g2o(&args.out).with_context(|| format!("cannot write {}", args.out.display()))?;
     // Written, not println!ed, so that a closed pipe is an error report rather than a panic.
     let mut out = std::io::stdout().lock();
     for line in lines {
@@ -117,15 +113,9 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
     args: &OptimizeArgs,
     options: OptimizerOptions,
 ) -> anyhow::Result<Vec<String>> {
-    let width = |p| {
-        args.kernel_width
-            .or_else(|| chi2_quantile(D, p))
-            .unwrap_or(D as f64)
-    };
+    let width = |p| args.kernel_width.or_else(|| chi2_quantile(D, p)).unwrap_or(D as f64);
     let kernel = match args.robust {
-        Robust::Huber => Some(Kernel::Huber {
-            delta2: width(0.95),
-        }),
+        Robust::Huber => Some(Kernel::Huber { delta2: width(0.95) }),
         Robust::Cauchy => Some(Kernel::Cauchy { c2: width(0.95) }),
         Robust::None | Robust::Gnc => None,
     };
@@ -140,30 +130,14 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
     let mut optimizer = Optimizer::<D>::new(options);
     let start = Instant::now();
     let cpu_start = thread_cpu_ns();
-    let (initial_cost, final_cost, iterations, termination, rejected) =
-        if args.robust == Robust::Gnc {
-            let gnc = GncOptions {
-                threshold: Some(width(0.99)),
-                ..GncOptions::default()
-            };
-            let r = optimizer.optimize_gnc(graph, &gnc)?;
-            (
-                r.initial.initial_cost,
-                r.last.final_cost,
-                r.iterations,
-                r.last.termination,
-                Some(r),
-            )
-        } else {
-            let r = optimizer.optimize(graph)?;
-            (
-                r.initial_cost,
-                r.final_cost,
-                r.iterations,
-                r.termination,
-                None,
-            )
-        };
+    let (initial_cost, final_cost, iterations, termination, rejected) = if args.robust == Robust::Gnc {
+        let gnc = GncOptions { threshold: Some(width(0.99)), ..GncOptions::default() };
+        let r = optimizer.optimize_gnc(graph, &gnc)?;
+        (r.initial.initial_cost, r.last.final_cost, r.iterations, r.last.termination, Some(r))
+    } else {
+        let r = optimizer.optimize(graph)?;
+        (r.initial_cost, r.final_cost, r.iterations, r.termination, None)
+    };
     let time_ms = start.elapsed().as_secs_f64() * 1e3;
     let cpu_ms = match (cpu_start, thread_cpu_ns()) {
         (Some(a), Some(b)) => format!("{:.1}", (b - a) as f64 * 1e-6),
@@ -178,11 +152,7 @@ fn run_graph<P: GraphPose<D>, const D: usize>(
         "objective error={model} initial={initial_cost:.6} final={final_cost:.6} gtsam_error={:.6} \
          termination={termination:?} init={} cpu_ms={cpu_ms}",
         graph.gtsam_error(),
-        if loaded.had_vertices {
-            "file"
-        } else {
-            "odometry"
-        },
+        if loaded.had_vertices { "file" } else { "odometry" },
     )];
     let mut line = format!(
         "graph nodes={} edges={} initial_chi2={initial_chi2:.6} final_chi2={final_chi2:.6} iterations={iterations} time_ms={time_ms:.1}",

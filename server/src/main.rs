@@ -6,9 +6,9 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod graph_cli;
-mod report_cmd;
 mod map_bench_cmd;
 mod map_cli;
+mod report_cmd;
 mod vocab_cli;
 
 #[derive(Parser)]

@@ -15,8 +15,8 @@ use af_common::protocol::Limits;
 use af_common::protocol::log::{KeyframeLog, read_log};
 use af_common::tum::{Trajectory, write_tum_to};
 use af_map::snapshot::{LoopStatus, Snapshot};
-use af_server::eval::{self, GroundTruth};
 use af_map::{Mapper, MapperConfig, Vocabulary};
+use af_server::eval::{self, GroundTruth};
 use anyhow::{Context, bail};
 use clap::Args;
 use nalgebra::Isometry3;
@@ -46,12 +46,9 @@ pub struct MapArgs {
 
 /// `T_world_odom` of epoch 0 of every robot with a known start: the fleet file gives `T_world_cam` at the
 /// robot's first frame, taken to be the first keyframe of epoch 0.
-fn known_starts(
-    path: &Path,
-    logs: &[KeyframeLog],
-) -> anyhow::Result<BTreeMap<String, Isometry3<f64>>> {
-    let fleet: FleetConfig = af_common::config::load(path)
-        .with_context(|| format!("cannot load fleet file {}", path.display()))?;
+fn known_starts(path: &Path, logs: &[KeyframeLog]) -> anyhow::Result<BTreeMap<String, Isometry3<f64>>> {
+    let fleet: FleetConfig =
+        af_common::config::load(path).with_context(|| format!("cannot load fleet file {}", path.display()))?;
     let mut out = BTreeMap::new();
     if !fleet.known_starts {
         eprintln!(
@@ -61,17 +58,13 @@ fn known_starts(
         return Ok(out);
     }
     for robot in &fleet.robots {
-        let (Some(start), Some(log)) = (&robot.start, logs.iter().find(|l| l.robot == robot.id))
-        else {
+        let (Some(start), Some(log)) = (&robot.start, logs.iter().find(|l| l.robot == robot.id)) else {
             continue;
         };
         let Some((_, first)) = log.keyframes.iter().find(|(id, _)| id.epoch == 0) else {
             continue;
         };
-        out.insert(
-            robot.id.clone(),
-            start.to_isometry() * first.t_odom_cam.inverse(),
-        );
+        out.insert(robot.id.clone(), start.to_isometry() * first.t_odom_cam.inverse());
     }
     Ok(out)
 }
@@ -79,17 +72,15 @@ fn known_starts(
 pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     let start = Instant::now();
     let config = match &args.config {
-        Some(p) => MapperConfig::load(p)
-            .with_context(|| format!("cannot load mapping config {}", p.display()))?,
+        Some(p) => MapperConfig::load(p).with_context(|| format!("cannot load mapping config {}", p.display()))?,
         None => MapperConfig::default(),
     };
-    let vocab = Vocabulary::load(&args.vocab)
-        .with_context(|| format!("cannot load vocabulary {}", args.vocab.display()))?;
+    let vocab =
+        Vocabulary::load(&args.vocab).with_context(|| format!("cannot load vocabulary {}", args.vocab.display()))?;
     let limits = Limits::default();
     let mut logs = Vec::new();
     for path in &args.keyframes {
-        let log = read_log(path, &limits)
-            .with_context(|| format!("cannot read keyframe log {}", path.display()))?;
+        let log = read_log(path, &limits).with_context(|| format!("cannot read keyframe log {}", path.display()))?;
         if logs.iter().any(|l: &KeyframeLog| l.robot == log.robot) {
             bail!("{}: a second log of robot {}", path.display(), log.robot);
         }
@@ -106,12 +97,7 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
     // Stamp order across robots (stable: a robot's own keyframes keep their order).
     let mut order: Vec<(f64, usize, usize)> = Vec::new();
     for (r, log) in logs.iter().enumerate() {
-        order.extend(
-            log.keyframes
-                .iter()
-                .enumerate()
-                .map(|(k, (_, kf))| (kf.stamp, r, k)),
-        );
+        order.extend(log.keyframes.iter().enumerate().map(|(k, (_, kf))| (kf.stamp, r, k)));
     }
     order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
     let every = args.optimise_every.max(1);
@@ -119,20 +105,14 @@ pub fn run(args: &MapArgs) -> anyhow::Result<()> {
         let (id, kf) = &logs[r].keyframes[k];
         mapper
             .add_keyframe(&logs[r].robot, *id, kf)
-            .with_context(|| {
-                format!(
-                    "robot {} keyframe ({}, {})",
-                    logs[r].robot, id.epoch, id.seq
-                )
-            })?;
+            .with_context(|| format!("robot {} keyframe ({}, {})", logs[r].robot, id.epoch, id.seq))?;
         if i % every == every - 1 {
             mapper.optimise()?;
         }
     }
     mapper.optimise()?;
     let snapshot = mapper.snapshot();
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     write_outputs(&snapshot, &args.out)?;
 
     let count = |s: LoopStatus| snapshot.loops.iter().filter(|l| l.status == s).count();
@@ -202,7 +182,11 @@ fn loop_precision(s: &Snapshot, truth: &GroundTruth, out: &mut impl Write) -> an
         let (dt, dr) = (e.translation.vector.norm(), e.rotation.angle().to_degrees());
         if dt > 0.3 || dr > 5.0 {
             wrong += 1;
-            writeln!(out, "false loop {}/{}/{} -> {}/{}/{}: {dt:.2} m {dr:.1} deg off, {} inliers", l.from.robot, l.from.epoch, l.from.seq, l.to.robot, l.to.epoch, l.to.seq, l.inliers)?;
+            writeln!(
+                out,
+                "false loop {}/{}/{} -> {}/{}/{}: {dt:.2} m {dr:.1} deg off, {} inliers",
+                l.from.robot, l.from.epoch, l.from.seq, l.to.robot, l.to.epoch, l.to.seq, l.inliers
+            )?;
         }
     }
     Ok((checked, wrong))
@@ -217,16 +201,11 @@ fn write_outputs(s: &Snapshot, dir: &Path) -> anyhow::Result<()> {
     for robot in &s.robots {
         let mut text = String::new();
         for m in s.maps.iter().filter(|m| m.id.robot == robot.robot) {
-            writeln!(
-                text,
-                "# epoch {} in merged map {}/{}",
-                m.id.epoch, m.merged.robot, m.merged.epoch
-            )?;
+            writeln!(text, "# epoch {} in merged map {}/{}", m.id.epoch, m.merged.robot, m.merged.epoch)?;
         }
         let mut traj = Trajectory::new();
         for k in s.keyframes.iter().filter(|k| k.key.robot == robot.robot) {
-            traj.push(k.stamp, k.t_world_cam)
-                .with_context(|| format!("robot {}: trajectory", robot.robot))?;
+            traj.push(k.stamp, k.t_world_cam).with_context(|| format!("robot {}: trajectory", robot.robot))?;
         }
         let mut bytes = text.into_bytes();
         write_tum_to(&mut bytes, &traj)?;
@@ -263,19 +242,9 @@ fn write_outputs(s: &Snapshot, dir: &Path) -> anyhow::Result<()> {
     // Points coloured by robot.
     let cloud = PointCloud {
         points: s.points.iter().map(|p| p.p).collect(),
-        colors: Some(
-            s.points
-                .iter()
-                .map(|p| af_common::ply::robot_color(usize::from(p.robot)))
-                .collect(),
-        ),
+        colors: Some(s.points.iter().map(|p| af_common::ply::robot_color(usize::from(p.robot))).collect()),
     };
-    save_ply(
-        dir.join("map.ply"),
-        &cloud,
-        PlyFormat::BinaryLittleEndian,
-        PlyScalar::Float,
-    )?;
+    save_ply(dir.join("map.ply"), &cloud, PlyFormat::BinaryLittleEndian, PlyScalar::Float)?;
     let json = serde_json::to_vec(s).context("cannot serialise the snapshot")?;
     write("snapshot.json", &json)
 }

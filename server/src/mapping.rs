@@ -45,7 +45,12 @@ pub struct MappingOptions {
 
 impl Default for MappingOptions {
     fn default() -> Self {
-        Self { config: MapperConfig::default(), known_starts: BTreeMap::new(), batch: Duration::from_millis(500), chunk: 64 }
+        Self {
+            config: MapperConfig::default(),
+            known_starts: BTreeMap::new(),
+            batch: Duration::from_millis(500),
+            chunk: 64,
+        }
     }
 }
 
@@ -114,7 +119,8 @@ impl PreparedMapping {
         let thread = std::thread::Builder::new()
             .name("af-mapping".into())
             .spawn(move || {
-                let mut worker = Worker { server, store, mapper, options, snapshots, cursor: 0, robots: BTreeSet::new() };
+                let mut worker =
+                    Worker { server, store, mapper, options, snapshots, cursor: 0, robots: BTreeSet::new() };
                 if let Err(e) = worker.run(&stop2) {
                     tracing::error!("mapping stopped: {e}");
                 }

@@ -48,25 +48,13 @@ fn train(args: &TrainArgs) -> anyhow::Result<()> {
     let limits = Limits::default();
     let mut docs: Vec<Vec<[u8; 32]>> = Vec::new();
     for path in &args.keyframes {
-        let log = read_log(path, &limits)
-            .with_context(|| format!("cannot read keyframe log {}", path.display()))?;
-        docs.extend(
-            log.keyframes
-                .iter()
-                .map(|(_, kf)| kf.features.iter().map(|f| f.descriptor).collect()),
-        );
+        let log = read_log(path, &limits).with_context(|| format!("cannot read keyframe log {}", path.display()))?;
+        docs.extend(log.keyframes.iter().map(|(_, kf)| kf.features.iter().map(|f| f.descriptor).collect()));
     }
     let descriptors: usize = docs.iter().map(Vec::len).sum();
-    let params = TrainParams {
-        k: args.k,
-        levels: args.levels,
-        seed: args.seed,
-        ..TrainParams::default()
-    };
+    let params = TrainParams { k: args.k, levels: args.levels, seed: args.seed, ..TrainParams::default() };
     let vocab = Vocabulary::train(&docs, &params).context("cannot train the vocabulary")?;
-    vocab
-        .save(&args.out)
-        .with_context(|| format!("cannot write {}", args.out.display()))?;
+    vocab.save(&args.out).with_context(|| format!("cannot write {}", args.out.display()))?;
     let mut out = std::io::stdout().lock();
     writeln!(
         out,

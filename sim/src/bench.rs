@@ -3,13 +3,13 @@
 
 use std::time::Instant;
 
+use crate::SimError;
 use crate::audio::AudioScene;
 use crate::generate::{self, FrameOut};
-use af_common::dataset::DatasetWriter;
 use crate::render::Renderer;
 use crate::scenario::LoadedScenario;
 use crate::world::World;
-use crate::SimError;
+use af_common::dataset::DatasetWriter;
 
 /// CPU time of this process (all threads, finished ones included) in seconds, from /proc/self/stat; `None`
 /// where that is unavailable. The machine is shared, so CPU time is the figure that does not depend on load.
@@ -113,7 +113,12 @@ pub fn run(loaded: &LoadedScenario, frames: usize, seed: u64) -> Result<BenchRep
     let (wall, cpu) = timed(|| {
         for k in 0..reps {
             if res.is_ok() {
-                let f = FrameOut { stamp: k as f64, frame: frame.clone(), t_world_cam: world.t_world_cam(0, 0.0), sources: Vec::new() };
+                let f = FrameOut {
+                    stamp: k as f64,
+                    frame: frame.clone(),
+                    t_world_cam: world.t_world_cam(0, 0.0),
+                    sources: Vec::new(),
+                };
                 res = generate::write_frame(&mut w, f, scale);
             }
         }
@@ -164,7 +169,15 @@ impl std::fmt::Display for BenchReport {
         writeln!(
             f,
             "render {}x{}, {} frames: {:.1} frames/s wall on {} threads ({} CPU per frame); {:.1} frames/s on 1 thread ({} CPU per frame); speed-up x{:.2}",
-            self.width, self.height, self.frames, self.fps, self.threads, ms(self.cpu_ms), self.fps_one_thread, ms(self.cpu_ms_one_thread), self.fps / self.fps_one_thread
+            self.width,
+            self.height,
+            self.frames,
+            self.fps,
+            self.threads,
+            ms(self.cpu_ms),
+            self.fps_one_thread,
+            ms(self.cpu_ms_one_thread),
+            self.fps / self.fps_one_thread
         )?;
         if let Some(c) = self.cpu_ms {
             writeln!(

@@ -10,13 +10,13 @@ use image::{GrayImage, RgbImage};
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{Isometry3, Point3};
 
+use crate::SimError;
 use crate::audio::{self, AudioScene};
 use crate::geometry::Owner;
 use crate::render::{Frame, Renderer};
 use crate::rng::{self, Purpose};
 use crate::scenario::LoadedScenario;
 use crate::world::World;
-use crate::SimError;
 
 /// How to generate.
 #[derive(Debug, Clone)]
@@ -129,7 +129,10 @@ pub struct FrameOut {
 /// Writes one frame with af-common's dataset writer (the format lives there).
 pub fn write_frame(w: &mut DatasetWriter, f: FrameOut, depth_scale: f64) -> Result<(), SimError> {
     let (wd, ht) = (f.frame.width as u32, f.frame.height as u32);
-    let bad = |what: &str| SimError::Write { path: w.dir().to_path_buf(), message: format!("{what} buffer has the wrong size") };
+    let bad = |what: &str| SimError::Write {
+        path: w.dir().to_path_buf(),
+        message: format!("{what} buffer has the wrong size"),
+    };
     let rgb = RgbImage::from_raw(wd, ht, f.frame.rgb).ok_or_else(|| bad("colour"))?;
     // Raw units to metres and back in the writer is exact: raw / scale as f32 rounds back to raw.
     let metres = f.frame.depth.iter().map(|&r| if r == 0 { 0.0 } else { (r as f64 / depth_scale) as f32 }).collect();
@@ -187,7 +190,12 @@ pub fn generate(loaded: &LoadedScenario, out: &Path, opts: &Options) -> Result<S
             for (k, &t) in times[r].iter().enumerate() {
                 let frame = renderer.render_robot(r, k as u64, t);
                 fractions.push(frame.dynamic_fraction());
-                let out = FrameOut { stamp: t, frame, t_world_cam: world.t_world_cam(r, t), sources: source_rows(&world, &scene, r, t) };
+                let out = FrameOut {
+                    stamp: t,
+                    frame,
+                    t_world_cam: world.t_world_cam(r, t),
+                    sources: source_rows(&world, &scene, r, t),
+                };
                 // A send fails only when the writer stopped on an error, which the join reports.
                 if tx.send(out).is_err() {
                     break;

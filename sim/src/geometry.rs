@@ -13,12 +13,21 @@ pub const FACES: usize = 6;
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Shape {
     /// Box with half extents along the local axes.
-    Box { half: [f64; 3] },
+    Box {
+        half: [f64; 3],
+    },
     /// Cylinder along local z, centred.
-    Cylinder { radius: f64, half_height: f64 },
-    Sphere { radius: f64 },
+    Cylinder {
+        radius: f64,
+        half_height: f64,
+    },
+    Sphere {
+        radius: f64,
+    },
     /// The inside of the box `[0, size]` (the room), seen from within.
-    Room { size: [f64; 3] },
+    Room {
+        size: [f64; 3],
+    },
 }
 
 impl Shape {

@@ -11,9 +11,9 @@
 pub mod audio;
 pub mod bench;
 pub mod generate;
-pub mod map;
 pub mod geometry;
 pub mod lighting;
+pub mod map;
 pub mod par;
 pub mod render;
 pub mod rng;

@@ -200,7 +200,11 @@ mod tests {
                 let d = (p - o).normalize();
                 let h = intersect(&shape, &o.coords, &d, 1e-6).unwrap();
                 assert_eq!(h.face, face, "{shape:?}");
-                assert!((h.uv[0] - u).abs() < 1e-9 && (h.uv[1] - v).abs() < 1e-9, "{shape:?} face {face}: {:?} vs {u} {v}", h.uv);
+                assert!(
+                    (h.uv[0] - u).abs() < 1e-9 && (h.uv[1] - v).abs() < 1e-9,
+                    "{shape:?} face {face}: {:?} vs {u} {v}",
+                    h.uv
+                );
                 assert!((h.normal - n).norm() < 1e-9);
             }
         }
@@ -215,7 +219,10 @@ mod tests {
         };
         let prim = Primitive {
             shape: Shape::Box { half: [0.5, 0.4, 0.6] },
-            t_world_local: Isometry3::from_parts(Translation3::new(2.0, 1.5, 0.6), UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4)),
+            t_world_local: Isometry3::from_parts(
+                Translation3::new(2.0, 1.5, 0.6),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 0.4),
+            ),
             materials: [0; FACES],
             uv_offset: [[0.3, 0.1]; FACES],
             owner: Owner::Static,

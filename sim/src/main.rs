@@ -90,19 +90,34 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     r.frames,
                     100.0 * r.mean_dynamic,
                     100.0 * r.max_dynamic,
-                    if r.clipped_samples > 0 { format!(", {} audio samples clipped", r.clipped_samples) } else { String::new() }
+                    if r.clipped_samples > 0 {
+                        format!(", {} audio samples clipped", r.clipped_samples)
+                    } else {
+                        String::new()
+                    }
                 );
             }
             match &s.speech_from {
                 Some(d) => af_common::outln!("speech from recordings in {}", d.display()),
                 None => af_common::outln!("speech (if any) synthesised"),
             }
-            af_common::outln!("audio {:.1} s, rendering and writing {:.1} s; dataset in {}", s.audio_seconds, s.render_seconds, out.display());
+            af_common::outln!(
+                "audio {:.1} s, rendering and writing {:.1} s; dataset in {}",
+                s.audio_seconds,
+                s.render_seconds,
+                out.display()
+            );
         }
         Command::Check { scenario, seed, step, map, timeline } => {
             let loaded = LoadedScenario::load(&scenario)?;
             let world = World::build(&loaded, seed.unwrap_or(loaded.scenario.seed))?;
-            af_common::outln!("{}: valid; robots: {}, people: {}, sound sources: {}", scenario.display(), world.robots.len(), world.people.len(), world.sources.len());
+            af_common::outln!(
+                "{}: valid; robots: {}, people: {}, sound sources: {}",
+                scenario.display(),
+                world.robots.len(),
+                world.people.len(),
+                world.sources.len()
+            );
             anyhow::ensure!(step > 0.0, "--step must be positive");
             if let Some(m) = &map {
                 af_sim::map::write_map(&world, m)?;
@@ -127,7 +142,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             let img = image::RgbImage::from_raw(f.width as u32, f.height as u32, rgb).context("frame buffer size")?;
             img.save(&out).with_context(|| format!("writing {}", out.display()))?;
-            af_common::outln!("{robot} at {time} s: moving bodies cover {:.1} % of the image; written to {}", 100.0 * f.dynamic_fraction(), out.display());
+            af_common::outln!(
+                "{robot} at {time} s: moving bodies cover {:.1} % of the image; written to {}",
+                100.0 * f.dynamic_fraction(),
+                out.display()
+            );
         }
         Command::Bench { scenario, frames, seed } => {
             let loaded = LoadedScenario::load(&scenario)?;

@@ -24,12 +24,12 @@ use nalgebra::{Isometry3, Matrix3, Vector3};
 use rand::Rng;
 
 use crate::geometry::{self, FACES, LocalHit, Primitive, Shape};
+use crate::lighting::{self, LightMap};
+use crate::par;
 use crate::rng::{self, FastNormal, Purpose};
 use crate::scenario::{DepthNoiseConfig, RenderConfig};
-use crate::lighting::{self, LightMap};
 use crate::texture::Texture;
 use crate::world::World;
-use crate::par;
 
 /// A rendered frame.
 #[derive(Debug, Clone)]
@@ -214,7 +214,14 @@ impl<'w> Renderer<'w> {
         self.render_stages(&t_world_cam, Some(robot), t, ((robot as u64) << 32) | index, mark)
     }
 
-    fn render_stages(&self, t_world_cam: &Isometry3<f64>, exclude: Option<usize>, t: f64, stream: u64, mark: &mut dyn FnMut(usize)) -> Frame {
+    fn render_stages(
+        &self,
+        t_world_cam: &Isometry3<f64>,
+        exclude: Option<usize>,
+        t: f64,
+        stream: u64,
+        mark: &mut dyn FnMut(usize),
+    ) -> Frame {
         let fd = self.prepare(t_world_cam, exclude, t);
         mark(0);
         let (w, h) = (self.cam.width as usize, self.cam.height as usize);
@@ -238,7 +245,9 @@ impl<'w> Renderer<'w> {
                 for x0 in (0..w).step_by(SPAN) {
                     let rays = &self.rays[y * w + x0..y * w + (x0 + SPAN).min(w)];
                     hits.clear();
-                    let trace = |(i, r): (usize, &[f64; 4])| self.trace(&fd, &Vector3::new(r[0], r[1], r[2]), Self::tile(&fd, x0 + i, y));
+                    let trace = |(i, r): (usize, &[f64; 4])| {
+                        self.trace(&fd, &Vector3::new(r[0], r[1], r[2]), Self::tile(&fd, x0 + i, y))
+                    };
                     hits.extend(rays.iter().enumerate().map(trace));
                     let i0 = row * w + x0;
                     // Depth, incidence and mask, and what shading will look up.
@@ -277,8 +286,9 @@ impl<'w> Renderer<'w> {
         let blur = blur_weight(self.cfg.blur);
         let centre = 1.0 - 2.0 * blur;
         // Noise sigma per 8-bit level of signal (read noise plus shot noise).
-        let sigma: [f32; 256] =
-            std::array::from_fn(|v| (self.cfg.read_noise * self.cfg.read_noise + self.cfg.shot_noise * v as f64).sqrt() as f32);
+        let sigma: [f32; 256] = std::array::from_fn(|v| {
+            (self.cfg.read_noise * self.cfg.read_noise + self.cfg.shot_noise * v as f64).sqrt() as f32
+        });
         let normals = FastNormal::new();
         let mut rgb = vec![0u8; 3 * w * h];
         let mut depth = vec![0u16; w * h];
@@ -304,7 +314,13 @@ impl<'w> Renderer<'w> {
                 // Each row's noise comes from its own streams, filled at once: 16 bits per colour value.
                 let image_bytes = &mut bytes[..2 * 3 * w];
                 rng::stream(seed, Purpose::ImageRow, stream, y as u64).fill_bytes(image_bytes);
-                sense_image_row(&level, image_bytes, &sigma, &normals, &mut rgb[3 * row_out * w..3 * (row_out + 1) * w]);
+                sense_image_row(
+                    &level,
+                    image_bytes,
+                    &sigma,
+                    &normals,
+                    &mut rgb[3 * row_out * w..3 * (row_out + 1) * w],
+                );
                 // Depth: 64 bits per pixel (grazing, edge and dropout uniforms, then the noise).
                 let depth_bytes = &mut bytes[..8 * w];
                 rng::stream(seed, Purpose::DepthRow, stream, y as u64).fill_bytes(depth_bytes);
@@ -400,7 +416,9 @@ impl<'w> Renderer<'w> {
                 r_cl: r_lc.transpose(),
                 r_wl,
                 textures: p.materials.map(|m| &self.world.textures[m as usize]),
-                lightmaps: std::array::from_fn(|face| self.world.lightmaps.get(idx).and_then(|maps| maps[face].as_ref())),
+                lightmaps: std::array::from_fn(|face| {
+                    self.world.lightmaps.get(idx).and_then(|maps| maps[face].as_ref())
+                }),
                 uv_offset: p.uv_offset,
                 dynamic: p.owner.is_dynamic(),
                 seed: p.seed,
@@ -421,7 +439,12 @@ impl<'w> Renderer<'w> {
                     continue;
                 }
                 let clamp_t = |v: f64, n: usize| ((v.max(0.0) as usize) / TILE).min(n - 1);
-                (clamp_t(u0 - 1.0, tiles_x), clamp_t(v0 - 1.0, tiles_y), clamp_t(u1 + 1.0, tiles_x), clamp_t(v1 + 1.0, tiles_y))
+                (
+                    clamp_t(u0 - 1.0, tiles_x),
+                    clamp_t(v0 - 1.0, tiles_y),
+                    clamp_t(u1 + 1.0, tiles_x),
+                    clamp_t(v1 + 1.0, tiles_y),
+                )
             };
             covers.push((idx as u16, [tx0, ty0, tx1, ty1]));
         }
@@ -472,7 +495,17 @@ impl<'w> Renderer<'w> {
     /// the tile of their floored position).
     fn tile_lines(n: usize) -> Vec<f64> {
         let tiles = n.div_ceil(TILE);
-        (0..=tiles).map(|t| if t == 0 { -0.5 } else if t == tiles { n as f64 - 0.5 } else { (t * TILE) as f64 }).collect()
+        (0..=tiles)
+            .map(|t| {
+                if t == 0 {
+                    -0.5
+                } else if t == tiles {
+                    n as f64 - 0.5
+                } else {
+                    (t * TILE) as f64
+                }
+            })
+            .collect()
     }
 
     /// Unit normals of the planes through the camera centre at the tile boundaries (`tile_lines`) across x,
@@ -480,8 +513,10 @@ impl<'w> Renderer<'w> {
     fn tile_planes(&self) -> (Vec<Vector3<f64>>, Vec<Vector3<f64>>) {
         let c = &self.cam;
         // Image x >= g where fx * q.x + (cx - g) * q.z >= 0.
-        let across_x = Self::tile_lines(c.width as usize).iter().map(|g| Vector3::new(c.fx, 0.0, c.cx - g).normalize()).collect();
-        let across_y = Self::tile_lines(c.height as usize).iter().map(|g| Vector3::new(0.0, c.fy, c.cy - g).normalize()).collect();
+        let across_x =
+            Self::tile_lines(c.width as usize).iter().map(|g| Vector3::new(c.fx, 0.0, c.cx - g).normalize()).collect();
+        let across_y =
+            Self::tile_lines(c.height as usize).iter().map(|g| Vector3::new(0.0, c.fy, c.cy - g).normalize()).collect();
         (across_x, across_y)
     }
 
@@ -499,14 +534,16 @@ impl<'w> Renderer<'w> {
             let dl = room.r_lc * self.ray(x, y);
             let face = |k: usize| 2 * k + usize::from(dl[k] > 0.0);
             // Distance to the wall each axis leads to, as `geometry::distance` has it.
-            let t: [f64; 3] =
-                std::array::from_fn(|k| if dl[k].abs() >= 1e-12 { geometry::room_exit(size, &room.o_l, &dl, face(k)) } else { f64::INFINITY });
+            let t: [f64; 3] = std::array::from_fn(|k| {
+                if dl[k].abs() >= 1e-12 { geometry::room_exit(size, &room.o_l, &dl, face(k)) } else { f64::INFINITY }
+            });
             let Some(k) = (0..3).min_by(|&a, &b| t[a].total_cmp(&t[b])) else { return NO_FACE };
             let clear = t[k].is_finite() && t[k] > 0.0 && (0..3).all(|j| j == k || t[k] < t[j] * (1.0 - 1e-9));
             if clear { face(k) as u8 } else { NO_FACE }
         };
         let (xs, ys) = (Self::tile_lines(self.cam.width as usize), Self::tile_lines(self.cam.height as usize));
-        let corners: Vec<u8> = ys.iter().flat_map(|&y| xs.iter().map(move |&x| (x, y))).map(|(x, y)| exit(x, y)).collect();
+        let corners: Vec<u8> =
+            ys.iter().flat_map(|&y| xs.iter().map(move |&x| (x, y))).map(|(x, y)| exit(x, y)).collect();
         let at = |i: usize, j: usize| corners[j * xs.len() + i];
         let mut out = Vec::with_capacity(tiles_x * tiles_y);
         for ty in 0..tiles_y {
@@ -560,7 +597,9 @@ impl<'w> Renderer<'w> {
                 let p = &fd.prims[fd.room];
                 let dl = p.r_lc * d;
                 let (t, face) = match (p.shape, fd.room_face[tile]) {
-                    (Shape::Room { size }, f) if f != NO_FACE => (geometry::room_exit(size, &p.o_l, &dl, f as usize), f as usize),
+                    (Shape::Room { size }, f) if f != NO_FACE => {
+                        (geometry::room_exit(size, &p.o_l, &dl, f as usize), f as usize)
+                    }
                     _ => geometry::distance(&p.shape, &p.o_l, &dl, 0.0)?,
                 };
                 (fd.room, t, face, dl)
@@ -690,8 +729,10 @@ mod tests {
             }
         }
         let room = &fd.prims[fd.room];
-        best.or_else(|| geometry::distance(&room.shape, &room.o_l, &(room.r_lc * d), 0.0).map(|(t, face)| (fd.room, t, face)))
-            .map(|(i, t, face)| (i, t.to_bits(), face))
+        best.or_else(|| {
+            geometry::distance(&room.shape, &room.o_l, &(room.r_lc * d), 0.0).map(|(t, face)| (fd.room, t, face))
+        })
+        .map(|(i, t, face)| (i, t.to_bits(), face))
     }
 
     #[test]
@@ -709,12 +750,17 @@ mod tests {
                 for x in 0..w {
                     // The pixel's ray, and on every third pixel also rays near the corners of its footprint, as
                     // supersampling casts them (in the tile of their floored position).
-                    let corners: &[(f64, f64)] = if (x + y) % 3 == 0 { &[(-0.49, -0.49), (0.49, 0.49), (-0.49, 0.49), (0.49, -0.49)] } else { &[] };
+                    let corners: &[(f64, f64)] = if (x + y) % 3 == 0 {
+                        &[(-0.49, -0.49), (0.49, 0.49), (-0.49, 0.49), (0.49, -0.49)]
+                    } else {
+                        &[]
+                    };
                     for &(dx, dy) in [(0.0, 0.0)].iter().chain(corners) {
                         let (px, py) = (x as f64 + dx, y as f64 + dy);
                         let d = r.ray(px, py);
                         let tile = Renderer::tile(&fd, px.max(0.0) as usize, py.max(0.0) as usize);
-                        let binned = r.trace(&fd, &d, tile).map(|hit| (hit.prim, hit.local.t.to_bits(), hit.local.face));
+                        let binned =
+                            r.trace(&fd, &d, tile).map(|hit| (hit.prim, hit.local.t.to_bits(), hit.local.face));
                         assert_eq!(binned, nearest(&fd, &d), "robot {robot} at {t} s, ray through ({px}, {py})");
                     }
                 }

@@ -157,18 +157,24 @@ mod tests {
 
     #[test]
     fn streams_are_reproducible_and_distinct() {
-        let a: Vec<u32> = (0..4).map({
-            let mut r = stream(7, Purpose::ImageRow, 1, 2);
-            move |_| r.next_u32()
-        }).collect();
-        let b: Vec<u32> = (0..4).map({
-            let mut r = stream(7, Purpose::ImageRow, 1, 2);
-            move |_| r.next_u32()
-        }).collect();
-        let c: Vec<u32> = (0..4).map({
-            let mut r = stream(7, Purpose::ImageRow, 1, 3);
-            move |_| r.next_u32()
-        }).collect();
+        let a: Vec<u32> = (0..4)
+            .map({
+                let mut r = stream(7, Purpose::ImageRow, 1, 2);
+                move |_| r.next_u32()
+            })
+            .collect();
+        let b: Vec<u32> = (0..4)
+            .map({
+                let mut r = stream(7, Purpose::ImageRow, 1, 2);
+                move |_| r.next_u32()
+            })
+            .collect();
+        let c: Vec<u32> = (0..4)
+            .map({
+                let mut r = stream(7, Purpose::ImageRow, 1, 3);
+                move |_| r.next_u32()
+            })
+            .collect();
         assert_eq!(a, b);
         assert_ne!(a, c);
     }

@@ -516,7 +516,9 @@ impl FloorBox {
         for yaw in [self.yaw, self.yaw + std::f64::consts::FRAC_PI_2, o.yaw, o.yaw + std::f64::consts::FRAC_PI_2] {
             let axis = [yaw.cos(), yaw.sin()];
             let proj = |p: &[[f64; 2]; 4]| {
-                p.iter().map(|q| q[0] * axis[0] + q[1] * axis[1]).fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)))
+                p.iter()
+                    .map(|q| q[0] * axis[0] + q[1] * axis[1])
+                    .fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)))
             };
             let ((a0, a1), (b0, b1)) = (proj(&a), proj(&b));
             if a1 < b0 || b1 < a0 {
@@ -595,9 +597,11 @@ impl Scenario {
                 .robot_types
                 .get(&r.kind)
                 .ok_or_else(|| (format!("{key}.type"), format!("unknown robot type {:?}", r.kind)))?;
-            let limits = self.robot_limits(i).ok_or_else(|| (format!("{key}.type"), "unknown robot type".to_string()))?;
+            let limits =
+                self.robot_limits(i).ok_or_else(|| (format!("{key}.type"), "unknown robot type".to_string()))?;
             let w = parse_waypoints(&r.waypoints, &format!("{key}.waypoints"))?;
-            let trajectory = Trajectory::plan(&w, &limits, r.start_time).map_err(|e| (format!("{key}.waypoints"), e))?;
+            let trajectory =
+                Trajectory::plan(&w, &limits, r.start_time).map_err(|e| (format!("{key}.waypoints"), e))?;
             let c = ty.footprint.center();
             out.push(BodyPlan {
                 key,
@@ -626,7 +630,11 @@ impl Scenario {
     }
 
     fn furniture_box(f: &FurnitureConfig) -> FloorBox {
-        FloorBox { center: [f.position[0], f.position[1]], half: [f.size[0] / 2.0, f.size[1] / 2.0], yaw: f.yaw_deg.to_radians() }
+        FloorBox {
+            center: [f.position[0], f.position[1]],
+            half: [f.size[0] / 2.0, f.size[1] / 2.0],
+            yaw: f.yaw_deg.to_radians(),
+        }
     }
 
     fn check_material(&self, name: &str, key: &str) -> Check {
@@ -637,7 +645,11 @@ impl Scenario {
         check(is_valid_id(&s.name), format!("{key}.name"), "must be 1-32 characters of a-z, A-Z, 0-9, '_' or '-'")?;
         check(!names.contains(&s.name), format!("{key}.name"), format!("duplicate source name {}", s.name))?;
         names.push(s.name.clone());
-        check(s.level_db.is_finite() && (0.0..=130.0).contains(&s.level_db), format!("{key}.level_db"), "must be 0 to 130 dB SPL")?;
+        check(
+            s.level_db.is_finite() && (0.0..=130.0).contains(&s.level_db),
+            format!("{key}.level_db"),
+            "must be 0 to 130 dB SPL",
+        )?;
         if let Some(o) = s.offset {
             check(o.iter().all(|v| v.is_finite()), format!("{key}.offset"), "non-finite coordinate")?;
         }
@@ -645,7 +657,11 @@ impl Scenario {
         for (j, iv) in s.intervals.iter().enumerate() {
             let k = format!("{key}.intervals[{j}]");
             check(iv[0].is_finite() && iv[1].is_finite() && iv[0] < iv[1], &k, "need start < end")?;
-            check(iv[0] >= 0.0 && iv[1] <= self.duration + 1e-9, &k, format!("must lie within [0, duration = {}]", self.duration))?;
+            check(
+                iv[0] >= 0.0 && iv[1] <= self.duration + 1e-9,
+                &k,
+                format!("must lie within [0, duration = {}]", self.duration),
+            )?;
             check(iv[0] >= last, &k, "intervals must be sorted and must not overlap")?;
             last = iv[1];
         }
@@ -674,21 +690,44 @@ impl Scenario {
 impl Validate for Scenario {
     fn validate(&self) -> Check {
         check(is_valid_id(&self.name), "name", "must be 1-32 characters of a-z, A-Z, 0-9, '_' or '-'")?;
-        check(self.duration.is_finite() && self.duration > 0.0 && self.duration <= 3600.0, "duration", "must be in (0, 3600] s")?;
-        check(self.frame_rate.is_finite() && self.frame_rate > 0.0 && self.frame_rate <= 120.0, "frame_rate", "must be in (0, 120] Hz")?;
+        check(
+            self.duration.is_finite() && self.duration > 0.0 && self.duration <= 3600.0,
+            "duration",
+            "must be in (0, 3600] s",
+        )?;
+        check(
+            self.frame_rate.is_finite() && self.frame_rate > 0.0 && self.frame_rate <= 120.0,
+            "frame_rate",
+            "must be in (0, 120] Hz",
+        )?;
 
         let r = &self.render;
         check((1..=64).contains(&r.threads), "render.threads", "must be 1 to 64")?;
         check((1..=4).contains(&r.supersample), "render.supersample", "must be 1 to 4")?;
-        check(r.texture_size.is_power_of_two() && (16..=4096).contains(&r.texture_size), "render.texture_size", "must be a power of two from 16 to 4096")?;
-        for (k, v) in [("ambient", r.ambient), ("exposure", r.exposure), ("read_noise", r.read_noise), ("shot_noise", r.shot_noise), ("blur", r.blur)] {
+        check(
+            r.texture_size.is_power_of_two() && (16..=4096).contains(&r.texture_size),
+            "render.texture_size",
+            "must be a power of two from 16 to 4096",
+        )?;
+        for (k, v) in [
+            ("ambient", r.ambient),
+            ("exposure", r.exposure),
+            ("read_noise", r.read_noise),
+            ("shot_noise", r.shot_noise),
+            ("blur", r.blur),
+        ] {
             check(v.is_finite() && v >= 0.0, format!("render.{k}"), "must be a non-negative number")?;
         }
         check(r.blur <= 2.0, "render.blur", "at most 2 pixels")?;
         check((0.0..=1.0).contains(&r.vignetting), "render.vignetting", "must be 0 to 1")?;
 
         let d = &self.depth_noise;
-        for (k, v) in [("sigma_base_mm", d.sigma_base_mm), ("sigma_quad_mm", d.sigma_quad_mm), ("sigma_ref_m", d.sigma_ref_m), ("edge_jump", d.edge_jump)] {
+        for (k, v) in [
+            ("sigma_base_mm", d.sigma_base_mm),
+            ("sigma_quad_mm", d.sigma_quad_mm),
+            ("sigma_ref_m", d.sigma_ref_m),
+            ("edge_jump", d.edge_jump),
+        ] {
             check(v.is_finite() && v >= 0.0, format!("depth_noise.{k}"), "must be a non-negative number")?;
         }
         for (k, v) in [("edge_dropout", d.edge_dropout), ("dropout", d.dropout)] {
@@ -702,16 +741,37 @@ impl Validate for Scenario {
 
         let a = &self.audio;
         check((8000..=48000).contains(&a.sample_rate), "audio.sample_rate", "must be 8000 to 48000 Hz")?;
-        check(a.speed_of_sound.is_finite() && (300.0..400.0).contains(&a.speed_of_sound), "audio.speed_of_sound", "must be 300 to 400 m/s")?;
-        check(a.early_ms.is_finite() && (10.0..=500.0).contains(&a.early_ms), "audio.early_ms", "must be 10 to 500 ms")?;
-        check((32..=4096).contains(&a.block) && a.block.is_power_of_two(), "audio.block", "must be a power of two from 32 to 4096")?;
-        for (k, v) in [("full_scale_db_spl", a.full_scale_db_spl), ("sensor_noise_db_spl", a.sensor_noise_db_spl), ("ambient_db_spl", a.ambient_db_spl)] {
+        check(
+            a.speed_of_sound.is_finite() && (300.0..400.0).contains(&a.speed_of_sound),
+            "audio.speed_of_sound",
+            "must be 300 to 400 m/s",
+        )?;
+        check(
+            a.early_ms.is_finite() && (10.0..=500.0).contains(&a.early_ms),
+            "audio.early_ms",
+            "must be 10 to 500 ms",
+        )?;
+        check(
+            (32..=4096).contains(&a.block) && a.block.is_power_of_two(),
+            "audio.block",
+            "must be a power of two from 32 to 4096",
+        )?;
+        for (k, v) in [
+            ("full_scale_db_spl", a.full_scale_db_spl),
+            ("sensor_noise_db_spl", a.sensor_noise_db_spl),
+            ("ambient_db_spl", a.ambient_db_spl),
+        ] {
             check(v.is_finite() && (0.0..=140.0).contains(&v), format!("audio.{k}"), "must be 0 to 140 dB SPL")?;
         }
 
         let size = self.room.size;
-        check(size.iter().all(|v| v.is_finite() && *v >= 1.0 && *v <= 100.0), "room.size", "every side must be 1 to 100 m")?;
-        let (vol, area) = (size[0] * size[1] * size[2], 2.0 * (size[0] * size[1] + size[0] * size[2] + size[1] * size[2]));
+        check(
+            size.iter().all(|v| v.is_finite() && *v >= 1.0 && *v <= 100.0),
+            "room.size",
+            "every side must be 1 to 100 m",
+        )?;
+        let (vol, area) =
+            (size[0] * size[1] * size[2], 2.0 * (size[0] * size[1] + size[0] * size[2] + size[1] * size[2]));
         let rt_min = 0.161 * vol / area;
         check(
             a.rt60.is_finite() && a.rt60 > rt_min && a.rt60 <= 5.0,
@@ -723,7 +783,9 @@ impl Validate for Scenario {
         check(
             a.early_ms >= early_min,
             "audio.early_ms",
-            format!("must be at least {early_min:.0} ms here: the direct path across the room's diagonal must arrive before the tail"),
+            format!(
+                "must be at least {early_min:.0} ms here: the direct path across the room's diagonal must arrive before the tail"
+            ),
         )?;
         for (i, m) in self.room.walls.iter().enumerate() {
             self.check_material(m, &format!("room.walls[{i}]"))?;
@@ -738,19 +800,43 @@ impl Validate for Scenario {
                 Pattern::Tiles | Pattern::Bricks => 2,
                 _ => 2,
             };
-            check(m.colors.len() >= need, format!("{key}.colors"), format!("pattern {:?} needs at least {need} colours", m.pattern))?;
-            check(m.colors.iter().flatten().all(|c| (0.0..=1.0).contains(c)), format!("{key}.colors"), "components must be 0 to 1")?;
-            check(m.scale.is_finite() && m.scale > 0.005 && m.scale <= m.tile, format!("{key}.scale"), "must be 5 mm to tile")?;
+            check(
+                m.colors.len() >= need,
+                format!("{key}.colors"),
+                format!("pattern {:?} needs at least {need} colours", m.pattern),
+            )?;
+            check(
+                m.colors.iter().flatten().all(|c| (0.0..=1.0).contains(c)),
+                format!("{key}.colors"),
+                "components must be 0 to 1",
+            )?;
+            check(
+                m.scale.is_finite() && m.scale > 0.005 && m.scale <= m.tile,
+                format!("{key}.scale"),
+                "must be 5 mm to tile",
+            )?;
             check(m.tile.is_finite() && m.tile > 0.0 && m.tile <= 50.0, format!("{key}.tile"), "must be in (0, 50] m")?;
             check((0.0..=1.0).contains(&m.detail), format!("{key}.detail"), "must be 0 to 1")?;
-            check((m.pattern == Pattern::Image) == m.image.is_some(), format!("{key}.image"), "required for, and only for, pattern = \"image\"")?;
+            check(
+                (m.pattern == Pattern::Image) == m.image.is_some(),
+                format!("{key}.image"),
+                "required for, and only for, pattern = \"image\"",
+            )?;
         }
 
         for (i, f) in self.furniture.iter().enumerate() {
             let key = format!("furniture[{i}]");
             check(finite_pos(&f.size), format!("{key}.size"), "every side must be positive")?;
-            check(f.position.iter().all(|v| v.is_finite()) && f.position[2] >= 0.0, format!("{key}.position"), "finite, with z >= 0")?;
-            check(f.shape != ShapeKind::Cylinder || (f.size[0] - f.size[1]).abs() < 1e-9, format!("{key}.size"), "a cylinder needs size[0] == size[1] (the diameter)")?;
+            check(
+                f.position.iter().all(|v| v.is_finite()) && f.position[2] >= 0.0,
+                format!("{key}.position"),
+                "finite, with z >= 0",
+            )?;
+            check(
+                f.shape != ShapeKind::Cylinder || (f.size[0] - f.size[1]).abs() < 1e-9,
+                format!("{key}.size"),
+                "a cylinder needs size[0] == size[1] (the diameter)",
+            )?;
             check(f.shape != ShapeKind::Sphere, format!("{key}.shape"), "furniture is a box or a cylinder")?;
             check(Self::furniture_box(f).inside_room(size), format!("{key}.position"), "must lie inside the room")?;
             check(f.position[2] + f.size[2] <= size[2], format!("{key}.size"), "higher than the ceiling")?;
@@ -767,8 +853,10 @@ impl Validate for Scenario {
                 WallSide::Y0 | WallSide::Y1 => size[0],
             };
             check(
-                p.center[0] - p.size[0] / 2.0 >= 0.0 && p.center[0] + p.size[0] / 2.0 <= along
-                    && p.center[1] - p.size[1] / 2.0 >= 0.0 && p.center[1] + p.size[1] / 2.0 <= size[2],
+                p.center[0] - p.size[0] / 2.0 >= 0.0
+                    && p.center[0] + p.size[0] / 2.0 <= along
+                    && p.center[1] - p.size[1] / 2.0 >= 0.0
+                    && p.center[1] + p.size[1] / 2.0 <= size[2],
                 format!("{key}.center"),
                 "the poster must lie within its wall",
             )?;
@@ -785,31 +873,60 @@ impl Validate for Scenario {
             )?;
             check(l.intensity.is_finite() && l.intensity >= 0.0, format!("{key}.intensity"), "must be non-negative")?;
         }
-        check(!self.lights.is_empty() || self.render.ambient > 0.0, "light", "the scene needs a lamp or ambient light")?;
+        check(
+            !self.lights.is_empty() || self.render.ambient > 0.0,
+            "light",
+            "the scene needs a lamp or ambient light",
+        )?;
 
         for (name, t) in &self.robot_types {
             let key = format!("robot_types.{name}");
             check(!name.is_empty(), &key, "empty type name")?;
             check(finite_pos(&t.footprint.size), format!("{key}.footprint.size"), "every side must be positive")?;
-            check(t.footprint.center.is_none_or(|c| c.iter().all(|v| v.is_finite())), format!("{key}.footprint.center"), "non-finite coordinate")?;
-            check(t.camera.height.is_finite() && t.camera.height > 0.05 && t.camera.height < size[2], format!("{key}.camera.height"), "must be between 5 cm and the ceiling")?;
+            check(
+                t.footprint.center.is_none_or(|c| c.iter().all(|v| v.is_finite())),
+                format!("{key}.footprint.center"),
+                "non-finite coordinate",
+            )?;
+            check(
+                t.camera.height.is_finite() && t.camera.height > 0.05 && t.camera.height < size[2],
+                format!("{key}.camera.height"),
+                "must be between 5 cm and the ceiling",
+            )?;
             check(t.camera.pitch_deg.abs() < 60.0, format!("{key}.camera.pitch_deg"), "must be within +-60 degrees")?;
-            check(t.camera.forward.is_finite() && t.camera.left.is_finite(), format!("{key}.camera"), "non-finite offset")?;
+            check(
+                t.camera.forward.is_finite() && t.camera.left.is_finite(),
+                format!("{key}.camera"),
+                "non-finite offset",
+            )?;
             self.check_material(&t.material, &format!("{key}.material"))?;
             for (j, p) in t.parts.iter().enumerate() {
                 let k = format!("{key}.parts[{j}]");
                 check(finite_pos(&p.size), format!("{k}.size"), "every side must be positive")?;
                 check(p.center.iter().all(|v| v.is_finite()), format!("{k}.center"), "non-finite coordinate")?;
-                check(p.shape != ShapeKind::Cylinder || (p.size[0] - p.size[1]).abs() < 1e-9, format!("{k}.size"), "a cylinder needs size[0] == size[1]")?;
+                check(
+                    p.shape != ShapeKind::Cylinder || (p.size[0] - p.size[1]).abs() < 1e-9,
+                    format!("{k}.size"),
+                    "a cylinder needs size[0] == size[1]",
+                )?;
                 if let Some(m) = &p.material {
                     self.check_material(m, &format!("{k}.material"))?;
                 }
             }
-            for (k, v) in [("max_speed", t.max_speed), ("max_accel", t.max_accel), ("max_yaw_rate_deg", t.max_yaw_rate_deg), ("max_lateral_accel", t.max_lateral_accel)] {
+            for (k, v) in [
+                ("max_speed", t.max_speed),
+                ("max_accel", t.max_accel),
+                ("max_yaw_rate_deg", t.max_yaw_rate_deg),
+                ("max_lateral_accel", t.max_lateral_accel),
+            ] {
                 check(v.is_finite() && v > 0.0, format!("{key}.{k}"), "must be positive")?;
             }
             check(t.max_speed <= 3.0, format!("{key}.max_speed"), "at most 3 m/s indoors")?;
-            check(t.vibration_deg.is_finite() && (0.0..=5.0).contains(&t.vibration_deg), format!("{key}.vibration_deg"), "must be 0 to 5 degrees")?;
+            check(
+                t.vibration_deg.is_finite() && (0.0..=5.0).contains(&t.vibration_deg),
+                format!("{key}.vibration_deg"),
+                "must be 0 to 5 degrees",
+            )?;
             let mut names = Vec::new();
             for (j, s) in t.sources.iter().enumerate() {
                 self.check_source(s, &format!("{key}.sources[{j}]"), &mut names)?;
@@ -823,8 +940,15 @@ impl Validate for Scenario {
             check(is_valid_id(&r.id), format!("{key}.id"), "must be 1-32 characters of a-z, A-Z, 0-9, '_' or '-'")?;
             check(!hosts.contains(&r.id.as_str()), format!("{key}.id"), format!("duplicate name {}", r.id))?;
             hosts.push(&r.id);
-            let ty = self.robot_types.get(&r.kind).ok_or_else(|| (format!("{key}.type"), format!("unknown robot type {:?}", r.kind)))?;
-            check(r.start_time.is_finite() && r.start_time >= 0.0, format!("{key}.start_time"), "must be non-negative")?;
+            let ty = self
+                .robot_types
+                .get(&r.kind)
+                .ok_or_else(|| (format!("{key}.type"), format!("unknown robot type {:?}", r.kind)))?;
+            check(
+                r.start_time.is_finite() && r.start_time >= 0.0,
+                format!("{key}.start_time"),
+                "must be non-negative",
+            )?;
             if let Some(v) = r.max_speed {
                 check(v.is_finite() && v > 0.0, format!("{key}.max_speed"), "must be positive")?;
             }
@@ -838,10 +962,26 @@ impl Validate for Scenario {
             check(is_valid_id(&p.name), format!("{key}.name"), "must be 1-32 characters of a-z, A-Z, 0-9, '_' or '-'")?;
             check(!hosts.contains(&p.name.as_str()), format!("{key}.name"), format!("duplicate name {}", p.name))?;
             hosts.push(&p.name);
-            check(p.height.is_finite() && (0.5..=2.2).contains(&p.height) && p.height < size[2], format!("{key}.height"), "must be 0.5 to 2.2 m and below the ceiling")?;
-            check(p.radius.is_finite() && (0.1..=0.4).contains(&p.radius), format!("{key}.radius"), "must be 0.1 to 0.4 m")?;
-            check(p.speed.is_finite() && p.speed > 0.0 && p.speed <= 2.5, format!("{key}.speed"), "must be in (0, 2.5] m/s")?;
-            check(p.start_time.is_finite() && p.start_time >= 0.0, format!("{key}.start_time"), "must be non-negative")?;
+            check(
+                p.height.is_finite() && (0.5..=2.2).contains(&p.height) && p.height < size[2],
+                format!("{key}.height"),
+                "must be 0.5 to 2.2 m and below the ceiling",
+            )?;
+            check(
+                p.radius.is_finite() && (0.1..=0.4).contains(&p.radius),
+                format!("{key}.radius"),
+                "must be 0.1 to 0.4 m",
+            )?;
+            check(
+                p.speed.is_finite() && p.speed > 0.0 && p.speed <= 2.5,
+                format!("{key}.speed"),
+                "must be in (0, 2.5] m/s",
+            )?;
+            check(
+                p.start_time.is_finite() && p.start_time >= 0.0,
+                format!("{key}.start_time"),
+                "must be non-negative",
+            )?;
             self.check_material(&p.material, &format!("{key}.material"))?;
             if let Some(m) = &p.skin_material {
                 self.check_material(m, &format!("{key}.skin_material"))?;
@@ -860,13 +1000,23 @@ impl Validate for Scenario {
             let t = (k as f64 * 0.05).min(self.duration);
             let boxes: Vec<FloorBox> = bodies.iter().map(|b| b.floor_box(t)).collect();
             for (b, fb) in bodies.iter().zip(&boxes) {
-                check(fb.inside_room(size), format!("{}.waypoints", b.key), format!("{} leaves the room at t = {t:.2} s (x {:.2}, y {:.2})", b.name, fb.center[0], fb.center[1]))?;
+                check(
+                    fb.inside_room(size),
+                    format!("{}.waypoints", b.key),
+                    format!(
+                        "{} leaves the room at t = {t:.2} s (x {:.2}, y {:.2})",
+                        b.name, fb.center[0], fb.center[1]
+                    ),
+                )?;
                 for (j, f) in &furniture {
                     let fz = &self.furniture[*j];
                     if fz.position[2] < b.height && fb.overlaps(f) {
                         return Err((
                             format!("{}.waypoints", b.key),
-                            format!("{} runs into furniture {:?} at t = {t:.2} s (x {:.2}, y {:.2})", b.name, fz.name, fb.center[0], fb.center[1]),
+                            format!(
+                                "{} runs into furniture {:?} at t = {t:.2} s (x {:.2}, y {:.2})",
+                                b.name, fz.name, fb.center[0], fb.center[1]
+                            ),
                         ));
                     }
                 }
@@ -915,7 +1065,9 @@ impl LoadedScenario {
 
     fn from_parts(scenario: Scenario, base_dir: PathBuf, path: PathBuf) -> Result<Self, SimError> {
         let device: DeviceConfig = config::load(base_dir.join(&scenario.device))?;
-        let invalid = |key: &str, reason: String| SimError::Config(config::ConfigError::Invalid { path: path.clone(), key: key.into(), reason });
+        let invalid = |key: &str, reason: String| {
+            SimError::Config(config::ConfigError::Invalid { path: path.clone(), key: key.into(), reason })
+        };
         for (name, t) in &scenario.robot_types {
             let key = format!("robot_types.{name}.camera.height");
             if t.camera.height + 0.03 > scenario.room.size[2] {

@@ -4,12 +4,12 @@
 
 use std::fmt;
 
+use crate::audio::signals::gate;
 use crate::geometry::Owner;
 use crate::render::Renderer;
 use crate::scenario::SourceKind;
 use crate::trajectory::wrap_angle;
 use crate::world::World;
-use crate::audio::signals::gate;
 
 #[derive(Debug, Clone)]
 pub struct RobotStats {
@@ -46,7 +46,10 @@ pub fn compute(world: &World, step: f64, downscale: u32) -> Stats {
     let times: Vec<f64> = (0..).map(|k| k as f64 * step).take_while(|&t| t < sc.duration).collect();
     let renderer = Renderer::new(world).downscaled(downscale);
     let sounding = |host: Owner, t: f64| {
-        world.sources.iter().any(|s| s.host == host && s.config.kind != SourceKind::Wav && gate(&s.config.intervals, t) > 0.5)
+        world
+            .sources
+            .iter()
+            .any(|s| s.host == host && s.config.kind != SourceKind::Wav && gate(&s.config.intervals, t) > 0.5)
     };
     let mut robots = Vec::new();
     for (r, robot) in world.robots.iter().enumerate() {
@@ -59,7 +62,10 @@ pub fn compute(world: &World, step: f64, downscale: u32) -> Stats {
             half += usize::from(frac > 0.5);
             // The occluder is taken to be a body whose base projects near the image while one of its sources is on.
             if frac >= 0.05 {
-                let hosts = (0..world.robots.len()).filter(|&o| o != r).map(Owner::Robot).chain((0..world.people.len()).map(Owner::Person));
+                let hosts = (0..world.robots.len())
+                    .filter(|&o| o != r)
+                    .map(Owner::Robot)
+                    .chain((0..world.people.len()).map(Owner::Person));
                 let t_cam_world = world.t_world_cam(r, t).inverse();
                 let cam = renderer.intrinsics();
                 let visible_and_sounding = hosts.into_iter().any(|h| {
@@ -138,7 +144,11 @@ pub fn shared_viewpoints(world: &World, step: f64) -> Vec<PairStats> {
                 continue;
             }
             let min_distance = if a < b {
-                poses[a].iter().zip(&poses[b]).map(|(p, q)| ((p.0 - q.0).powi(2) + (p.1 - q.1).powi(2)).sqrt()).fold(f64::INFINITY, f64::min)
+                poses[a]
+                    .iter()
+                    .zip(&poses[b])
+                    .map(|(p, q)| ((p.0 - q.0).powi(2) + (p.1 - q.1).powi(2)).sqrt())
+                    .fold(f64::INFINITY, f64::min)
             } else {
                 f64::NAN
             };
@@ -146,12 +156,18 @@ pub fn shared_viewpoints(world: &World, step: f64) -> Vec<PairStats> {
                 .iter()
                 .filter(|p| {
                     poses[b].iter().any(|q| {
-                        ((p.0 - q.0).powi(2) + (p.1 - q.1).powi(2)).sqrt() < 0.75 && wrap_angle(p.2 - q.2).abs() < 35f64.to_radians()
+                        ((p.0 - q.0).powi(2) + (p.1 - q.1).powi(2)).sqrt() < 0.75
+                            && wrap_angle(p.2 - q.2).abs() < 35f64.to_radians()
                     })
                 })
                 .count() as f64
                 * step;
-            pairs.push(PairStats { a: world.robots[a].id.clone(), b: world.robots[b].id.clone(), min_distance, shared_viewpoints: shared });
+            pairs.push(PairStats {
+                a: world.robots[a].id.clone(),
+                b: world.robots[b].id.clone(),
+                min_distance,
+                shared_viewpoints: shared,
+            });
         }
     }
     pairs
@@ -164,7 +180,14 @@ impl fmt::Display for Stats {
             writeln!(
                 f,
                 "{:<12} {:>6.1} {:>6.1} {:>9.2} {:>9.3} {:>8.3} {:>11.3} {:>15.3}",
-                r.id, r.path_length, r.end_time, r.peak_speed, r.mean_dynamic, r.max_dynamic, r.over_half, r.noisy_occluder
+                r.id,
+                r.path_length,
+                r.end_time,
+                r.peak_speed,
+                r.mean_dynamic,
+                r.max_dynamic,
+                r.over_half,
+                r.noisy_occluder
             )?;
         }
         writeln!(f, "pair                     min_dist_m  shared_viewpoints_s")?;

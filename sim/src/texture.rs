@@ -301,7 +301,8 @@ pub fn bake(
             let img = image::open(&file)
                 .map_err(|e| SimError::Image { path: file.clone(), message: e.to_string() })?
                 .to_rgb8();
-            let resized = image::imageops::resize(&img, size as u32, size as u32, image::imageops::FilterType::Triangle);
+            let resized =
+                image::imageops::resize(&img, size as u32, size as u32, image::imageops::FilterType::Triangle);
             // Image rows go top-down; v grows upwards on walls, so row 0 is the top of the face.
             let texels: Vec<[f32; 3]> = (0..size * size)
                 .map(|i| {
@@ -378,9 +379,17 @@ impl PatternNoise {
         let empty = || Fbm { octaves: Vec::new(), norm: 1.0 };
         Self {
             main: if m.pattern == Pattern::Noise { Fbm::new(tile, s, 2.0 * texel, seed) } else { empty() },
-            blotch: if m.pattern == Pattern::Noise && m.colors.len() > 2 { Fbm::new(tile, s * 0.5, s * 0.125, seed ^ 0x77) } else { empty() },
+            blotch: if m.pattern == Pattern::Noise && m.colors.len() > 2 {
+                Fbm::new(tile, s * 0.5, s * 0.125, seed ^ 0x77)
+            } else {
+                empty()
+            },
             grain: Fbm::new(tile, (s * 0.25).max(4.0 * texel), 2.0 * texel, mseed ^ 0x5151),
-            wood: if m.pattern == Pattern::Planks { Fbm::stretched(tile, (tile / (tile / s).round().max(1.0)) * 0.5, 2.0 * texel, seed ^ 11, 8.0) } else { empty() },
+            wood: if m.pattern == Pattern::Planks {
+                Fbm::stretched(tile, (tile / (tile / s).round().max(1.0)) * 0.5, 2.0 * texel, seed ^ 11, 8.0)
+            } else {
+                empty()
+            },
         }
     }
 }
@@ -488,7 +497,12 @@ fn poster(m: &MaterialConfig, size: usize, extent: [f64; 2], seed: u64) -> Vec<[
         let cy = rng::uniform(&mut r) * h;
         let sz = big * rng::uniform_in(&mut r, 0.04, 0.3);
         let s = match kind {
-            0 => Shape::Rect { x0: cx - sz, y0: cy - sz * rng::uniform_in(&mut r, 0.3, 1.0), x1: cx + sz, y1: cy + sz * 0.5 },
+            0 => Shape::Rect {
+                x0: cx - sz,
+                y0: cy - sz * rng::uniform_in(&mut r, 0.3, 1.0),
+                x1: cx + sz,
+                y1: cy + sz * 0.5,
+            },
             1 => Shape::Disc { cx, cy, r: sz * 0.6 },
             2 => {
                 let mut p = [[0.0; 2]; 3];
@@ -497,7 +511,13 @@ fn poster(m: &MaterialConfig, size: usize, extent: [f64; 2], seed: u64) -> Vec<[
                 }
                 Shape::Tri { p }
             }
-            _ => Shape::Stripes { x0: cx - sz, y0: cy - sz, x1: cx + sz, y1: cy + sz, period: sz * rng::uniform_in(&mut r, 0.15, 0.4) },
+            _ => Shape::Stripes {
+                x0: cx - sz,
+                y0: cy - sz,
+                x1: cx + sz,
+                y1: cy + sz,
+                period: sz * rng::uniform_in(&mut r, 0.15, 0.4),
+            },
         };
         shapes.push((s, c));
     }
@@ -626,7 +646,8 @@ mod tests {
             let diff = |a: [f32; 3], b: [f32; 3]| (0..3).map(|k| (a[k] - b[k]).abs()).sum::<f32>();
             // Sums over a whole column (row) across the seam and, for comparison, the largest such sum between
             // neighbouring interior columns (rows): grid patterns have a boundary at the seam by construction.
-            let col = |a: usize, b: usize| (0..n).map(|j| diff(at(a, j), at(b, j)) + diff(at(j, a), at(j, b))).sum::<f32>();
+            let col =
+                |a: usize, b: usize| (0..n).map(|j| diff(at(a, j), at(b, j)) + diff(at(j, a), at(j, b))).sum::<f32>();
             let seam = col(n - 1, 0);
             let inner = (1..n).map(|i| col(i - 1, i)).fold(0.0f32, f32::max);
             assert!(seam <= 1.2 * inner, "{p:?}: seam {seam} vs interior {inner}");

@@ -125,7 +125,10 @@ impl Trajectory {
             let dt_move = if vm > 1e-9 { ds / vm } else { (2.0 * ds / limits.max_accel).sqrt() };
             t += dt_move.max(dyaw / limits.max_yaw_rate);
             let p = &path[i];
-            samples.push(Sample { t, state: State { x: p.pos[0], y: p.pos[1], yaw: p.heading, speed: v[i], distance: p.s } });
+            samples.push(Sample {
+                t,
+                state: State { x: p.pos[0], y: p.pos[1], yaw: p.heading, speed: v[i], distance: p.s },
+            });
             if let Some(w) = p.waypoint
                 && p.stop
             {

@@ -133,7 +133,9 @@ impl World {
         let mut poster_tex = Vec::new();
         for (i, p) in sc.posters.iter().enumerate() {
             let own = match &p.material {
-                Some(m) if matches!(sc.materials[m].pattern, Pattern::Poster | Pattern::Image) => Some(sc.materials[m].clone()),
+                Some(m) if matches!(sc.materials[m].pattern, Pattern::Poster | Pattern::Image) => {
+                    Some(sc.materials[m].clone())
+                }
                 Some(_) => None,
                 None => Some(random_poster_material(seed, i as u64)),
             };
@@ -192,7 +194,12 @@ impl World {
             }
             static_prims.push(Primitive {
                 shape: shape_of(f.shape, f.size),
-                t_world_local: yaw_iso(f.position[0], f.position[1], f.position[2] + f.size[2] / 2.0, f.yaw_deg.to_radians()),
+                t_world_local: yaw_iso(
+                    f.position[0],
+                    f.position[1],
+                    f.position[2] + f.size[2] / 2.0,
+                    f.yaw_deg.to_radians(),
+                ),
                 materials: mats,
                 uv_offset: offsets(tile_of(m)),
                 owner: Owner::Static,
@@ -208,7 +215,8 @@ impl World {
                 WallSide::Y0 => (p.center[0], gap, FRAC_PI_2),
                 WallSide::Y1 => (p.center[0], ly - gap, -FRAC_PI_2),
             };
-            let own = p.material.as_ref().is_none_or(|m| matches!(sc.materials[m].pattern, Pattern::Poster | Pattern::Image));
+            let own =
+                p.material.as_ref().is_none_or(|m| matches!(sc.materials[m].pattern, Pattern::Poster | Pattern::Image));
             static_prims.push(Primitive {
                 shape: Shape::Box { half: [0.005, p.size[0] / 2.0, p.size[1] / 2.0] },
                 t_world_local: yaw_iso(x, y, p.center[1], yaw),
@@ -290,11 +298,8 @@ impl World {
                 skin: mat_index(p.skin_material.as_deref().unwrap_or(&p.material)),
             });
         }
-        let lights: Vec<Light> = sc
-            .lights
-            .iter()
-            .map(|l| Light { position: Point3::from(l.position), intensity: l.intensity })
-            .collect();
+        let lights: Vec<Light> =
+            sc.lights.iter().map(|l| Light { position: Point3::from(l.position), intensity: l.intensity }).collect();
         let lighting = Lighting { ambient: sc.render.ambient, exposure: sc.render.exposure, lights: lights.clone() };
         let lightmaps = par::map(&static_prims, sc.render.threads, |_, p| lighting::bake(p, &lighting));
         Ok(Self {
@@ -424,7 +429,12 @@ fn person_parts(p: &Person, distance: f64, speed: f64) -> Vec<(Shape, Isometry3<
     for (side, sign) in [(1.0, 1.0), (-1.0, -1.0)] {
         let (s, iso) = limb(leg_r, hip, Vector3::new(0.0, side * 0.09 * k, hip), sign * swing);
         out.push((s, iso, p.clothes));
-        let (s, iso) = limb(0.045 * k, 0.34 * h * 0.95, Vector3::new(0.0, side * (p.radius - 0.03), shoulder - 0.02), -sign * swing * 0.8);
+        let (s, iso) = limb(
+            0.045 * k,
+            0.34 * h * 0.95,
+            Vector3::new(0.0, side * (p.radius - 0.03), shoulder - 0.02),
+            -sign * swing * 0.8,
+        );
         out.push((s, iso, p.clothes));
     }
     let torso_h = shoulder - hip + 0.02;
@@ -435,7 +445,11 @@ fn person_parts(p: &Person, distance: f64, speed: f64) -> Vec<(Shape, Isometry3<
     ));
     let head_r = 0.11 * k;
     out.push((Shape::Sphere { radius: head_r }, Isometry3::translation(0.01, 0.0, h - head_r + bob), p.skin));
-    out.push((Shape::Cylinder { radius: 0.05 * k, half_height: 0.05 * k }, Isometry3::translation(0.0, 0.0, shoulder + 0.04 * k), p.skin));
+    out.push((
+        Shape::Cylinder { radius: 0.05 * k, half_height: 0.05 * k },
+        Isometry3::translation(0.0, 0.0, shoulder + 0.04 * k),
+        p.skin,
+    ));
     out
 }
 

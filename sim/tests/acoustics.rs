@@ -64,7 +64,8 @@ fn peak(x: &[f32], lo: usize, hi: usize) -> f64 {
         (k.saturating_sub(48)..(k + 48).min(x.len()))
             .map(|j| {
                 let d = t - j as f64;
-                let s = if d.abs() < 1e-12 { 1.0 } else { (std::f64::consts::PI * d).sin() / (std::f64::consts::PI * d) };
+                let s =
+                    if d.abs() < 1e-12 { 1.0 } else { (std::f64::consts::PI * d).sin() / (std::f64::consts::PI * d) };
                 x[j] as f64 * s
             })
             .sum()
@@ -197,7 +198,12 @@ fn diffuse_tail_has_the_coherence_of_a_diffuse_field() {
     while start + n <= tail[0].len() {
         let seg = |x: &[f64]| {
             let mut b: Vec<Complex<f64>> = (0..n)
-                .map(|i| Complex::new(x[start + i] * (0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / n as f64).cos()), 0.0))
+                .map(|i| {
+                    Complex::new(
+                        x[start + i] * (0.5 - 0.5 * (2.0 * std::f64::consts::PI * i as f64 / n as f64).cos()),
+                        0.0,
+                    )
+                })
                 .collect();
             fft.process(&mut b);
             b
@@ -225,4 +231,3 @@ fn diffuse_tail_has_the_coherence_of_a_diffuse_field() {
         assert!((got - want).abs() < 0.2, "band {band}: coherence {got:.3}, diffuse field {want:.3}");
     }
 }
-

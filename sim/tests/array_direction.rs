@@ -41,8 +41,9 @@ fn srp_phat(channels: &[Vec<f64>], mics: &[[f64; 3]], fs: f64) -> f64 {
         let spec: Vec<Vec<Complex<f64>>> = channels
             .iter()
             .map(|x| {
-                let mut b: Vec<Complex<f64>> =
-                    (0..n).map(|i| Complex::new(x[start + i] * (0.5 - 0.5 * (2.0 * PI * i as f64 / n as f64).cos()), 0.0)).collect();
+                let mut b: Vec<Complex<f64>> = (0..n)
+                    .map(|i| Complex::new(x[start + i] * (0.5 - 0.5 * (2.0 * PI * i as f64 / n as f64).cos()), 0.0))
+                    .collect();
                 fft.process(&mut b);
                 b
             })

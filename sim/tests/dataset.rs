@@ -9,11 +9,14 @@ use af_sim::{LoadedScenario, Options, World};
 
 fn scenario_text(threads: usize) -> String {
     let text = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/small.toml")).unwrap();
-    text.replace("duration = 2.0", "duration = 0.4").replace("intervals = [[0.3, 1.5]]", "intervals = [[0.1, 0.3]]").replace("[render]\n", &format!("[render]\nthreads = {threads}\n"))
+    text.replace("duration = 2.0", "duration = 0.4")
+        .replace("intervals = [[0.3, 1.5]]", "intervals = [[0.1, 0.3]]")
+        .replace("[render]\n", &format!("[render]\nthreads = {threads}\n"))
 }
 
 fn load(threads: usize) -> LoadedScenario {
-    LoadedScenario::parse(&scenario_text(threads), Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/small.toml")).unwrap()
+    LoadedScenario::parse(&scenario_text(threads), Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/small.toml"))
+        .unwrap()
 }
 
 fn tempdir(name: &str) -> PathBuf {
@@ -85,7 +88,11 @@ fn dataset_format_and_reproducibility() {
             assert_eq!(f.depth_stamp, f.stamp);
             // Valid depth lies within the sensor range, in millimetre steps.
             for &d in &f.depth.data {
-                assert!(d == 0.0 || ((0.5..=5.5).contains(&d) && ((d as f64 * 1000.0) - (d as f64 * 1000.0).round()).abs() < 1e-3));
+                assert!(
+                    d == 0.0
+                        || ((0.5..=5.5).contains(&d)
+                            && ((d as f64 * 1000.0) - (d as f64 * 1000.0).round()).abs() < 1e-3)
+                );
             }
             let mask = ds.mask(i).unwrap().unwrap();
             assert!(mask.pixels().all(|p| p[0] == 0 || p[0] == 255));

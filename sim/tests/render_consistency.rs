@@ -48,7 +48,8 @@ fn bilinear_grey(f: &Frame, u: f64, v: f64) -> f64 {
         let i = 3 * (y * f.width + x);
         (f.rgb[i] as f64 + f.rgb[i + 1] as f64 + f.rgb[i + 2] as f64) / 3.0
     };
-    (g(x0, y0) * (1.0 - fx) + g(x0 + 1, y0) * fx) * (1.0 - fy) + (g(x0, y0 + 1) * (1.0 - fx) + g(x0 + 1, y0 + 1) * fx) * fy
+    (g(x0, y0) * (1.0 - fx) + g(x0 + 1, y0) * fx) * (1.0 - fy)
+        + (g(x0, y0 + 1) * (1.0 - fx) + g(x0 + 1, y0 + 1) * fx) * fy
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -123,10 +124,20 @@ fn consecutive_frames_agree_on_static_surfaces() {
     assert!(good.median_photo_error < 5.0, "median photometric error {}", good.median_photo_error);
 
     // The same check with a pose off by 2 cm sideways and 1 degree must fail visibly.
-    let off = p1 * Translation3::new(0.02, 0.0, 0.0) * nalgebra::UnitQuaternion::from_euler_angles(0.0, 1f64.to_radians(), 0.0);
+    let off = p1
+        * Translation3::new(0.02, 0.0, 0.0)
+        * nalgebra::UnitQuaternion::from_euler_angles(0.0, 1f64.to_radians(), 0.0);
     let bad = check(&world, &f0, &f1, &p0, &off);
-    eprintln!("perturbed pose: {:.4} consistent, median photometric error {:.2}", bad.consistent, bad.median_photo_error);
-    assert!(bad.median_photo_error > 2.0 * good.median_photo_error, "{} vs {}", bad.median_photo_error, good.median_photo_error);
+    eprintln!(
+        "perturbed pose: {:.4} consistent, median photometric error {:.2}",
+        bad.consistent, bad.median_photo_error
+    );
+    assert!(
+        bad.median_photo_error > 2.0 * good.median_photo_error,
+        "{} vs {}",
+        bad.median_photo_error,
+        good.median_photo_error
+    );
     assert!(bad.consistent < good.consistent - 0.1, "{} vs {}", bad.consistent, good.consistent);
 }
 

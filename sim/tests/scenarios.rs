@@ -43,7 +43,9 @@ fn assert_mergeable(world: &World) {
 
 #[test]
 fn default_scenarios_load_and_match_their_descriptions() {
-    for (name, robots, kind) in [("demo", 2..=3, "spark"), ("spark", 3..=3, "spark"), ("manipulator", 2..=2, "manipulator")] {
+    for (name, robots, kind) in
+        [("demo", 2..=3, "spark"), ("spark", 3..=3, "spark"), ("manipulator", 2..=2, "manipulator")]
+    {
         let l = LoadedScenario::load(path(name)).unwrap();
         let s = &l.scenario;
         assert!(robots.contains(&s.robots.len()), "{name}: {} robots", s.robots.len());

@@ -25,7 +25,8 @@ fn expect(text: String, parts: &[&str]) {
 
 #[test]
 fn the_test_scenario_itself_is_valid() {
-    let l = LoadedScenario::parse(&base(), Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/small.toml")).unwrap();
+    let l =
+        LoadedScenario::parse(&base(), Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/small.toml")).unwrap();
     assert_eq!(l.scenario.robots.len(), 2);
 }
 
@@ -41,17 +42,35 @@ fn unknown_keys_and_wrong_types_are_named() {
 fn semantic_errors_name_key_and_reason() {
     let b = base();
     expect(b.replace("floor = \"tiles\"", "floor = \"lava\""), &["room.floor", "unknown material"]);
-    expect(b.replace("type = \"bot\"\nwaypoints = [[1.0", "type = \"tank\"\nwaypoints = [[1.0"), &["robot[0].type", "tank"]);
+    expect(
+        b.replace("type = \"bot\"\nwaypoints = [[1.0", "type = \"tank\"\nwaypoints = [[1.0"),
+        &["robot[0].type", "tank"],
+    );
     expect(b.replace("id = \"b\"", "id = \"a\""), &["robot[1].id", "duplicate"]);
     expect(b.replace("duration = 2.0", "duration = -1.0"), &["duration"]);
     expect(b.replace("rt60 = 0.4", "rt60 = 0.05"), &["audio.rt60", "Sabine"]);
     expect(b.replace("early_ms = 50.0", "early_ms = 12.0"), &["audio.early_ms", "diagonal"]);
-    expect(b.replace("position = [4.2, 3.3, 0.0]", "position = [5.2, 3.3, 0.0]"), &["furniture[0].position", "inside the room"]);
+    expect(
+        b.replace("position = [4.2, 3.3, 0.0]", "position = [5.2, 3.3, 0.0]"),
+        &["furniture[0].position", "inside the room"],
+    );
     expect(b.replace("center = [1.5, 1.2]", "center = [3.9, 1.2]"), &["poster[0].center", "within its wall"]);
-    expect(b.replace("intervals = [[0.3, 1.5]]", "intervals = [[0.3, 2.5]]"), &["robot[1].sources[0].intervals[0]", "duration"]);
-    expect(b.replace("intervals = [[0.3, 1.5]]", "intervals = [[1.0, 0.5]]"), &["robot[1].sources[0].intervals[0]", "start < end"]);
-    expect(b.replace("{ name = \"voice\", kind = \"speech\"", "{ name = \"voice\", kind = \"speech\", period = 1.0"), &["person[0].sources[0].period", "not used"]);
-    expect(b.replace("waypoints = [[1.0, 1.0], [2.4, 1.1], [3.4, 1.6]]", "waypoints = [[1.0, 1.0], [2.4]]"), &["robot[0].waypoints[1]"]);
+    expect(
+        b.replace("intervals = [[0.3, 1.5]]", "intervals = [[0.3, 2.5]]"),
+        &["robot[1].sources[0].intervals[0]", "duration"],
+    );
+    expect(
+        b.replace("intervals = [[0.3, 1.5]]", "intervals = [[1.0, 0.5]]"),
+        &["robot[1].sources[0].intervals[0]", "start < end"],
+    );
+    expect(
+        b.replace("{ name = \"voice\", kind = \"speech\"", "{ name = \"voice\", kind = \"speech\", period = 1.0"),
+        &["person[0].sources[0].period", "not used"],
+    );
+    expect(
+        b.replace("waypoints = [[1.0, 1.0], [2.4, 1.1], [3.4, 1.6]]", "waypoints = [[1.0, 1.0], [2.4]]"),
+        &["robot[0].waypoints[1]"],
+    );
     expect(b.replace("texture_size = 256", "texture_size = 300"), &["render.texture_size", "power of two"]);
 }
 
@@ -60,7 +79,10 @@ fn paths_through_walls_furniture_or_other_bodies_are_rejected() {
     let b = base();
     let a_path = "waypoints = [[1.0, 1.0], [2.4, 1.1], [3.4, 1.6]]";
     let b_path = "waypoints = [[3.6, 2.5], [2.6, 2.5], [1.6, 2.2]]";
-    expect(b.replace(a_path, "waypoints = [[1.0, 1.0], [1.2, 0.3], [2.0, 0.2]]"), &["robot[0].waypoints", "leaves the room"]);
+    expect(
+        b.replace(a_path, "waypoints = [[1.0, 1.0], [1.2, 0.3], [2.0, 0.2]]"),
+        &["robot[0].waypoints", "leaves the room"],
+    );
     expect(b.replace(b_path, "waypoints = [[3.6, 2.5], [4.1, 3.2]]"), &["robot[1].waypoints", "table"]);
     expect(b.replace(b_path, "waypoints = [[1.45, 1.1], [2.6, 2.5]]"), &["collides", "b", "a"]);
 }

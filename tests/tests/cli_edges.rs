@@ -33,12 +33,25 @@ fn bad_input_is_one_line_with_a_failure_status() {
         ("af-sim", vec!["check".into(), "--scenario".into(), missing.join("s.toml").display().to_string()], "s.toml"),
         (
             "af-agent",
-            vec!["vo".into(), "--dataset".into(), missing.display().to_string(), "--out".into(), missing.join("t.txt").display().to_string()],
+            vec![
+                "vo".into(),
+                "--dataset".into(),
+                missing.display().to_string(),
+                "--out".into(),
+                missing.join("t.txt").display().to_string(),
+            ],
             "not a directory",
         ),
         (
             "af-server",
-            vec!["graph".into(), "optimize".into(), "--in".into(), missing.join("g.g2o").display().to_string(), "--out".into(), missing.join("o.g2o").display().to_string()],
+            vec![
+                "graph".into(),
+                "optimize".into(),
+                "--in".into(),
+                missing.join("g.g2o").display().to_string(),
+                "--out".into(),
+                missing.join("o.g2o").display().to_string(),
+            ],
             "g.g2o",
         ),
     ];

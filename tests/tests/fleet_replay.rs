@@ -35,8 +35,19 @@ fn default_scenario_replays_through_separate_processes() {
     let api = format!("127.0.0.1:{aport}");
     let zenoh = endpoint(zport);
     let server_args: Vec<String> = [
-        "serve", "--config", "configs/server.toml", "--listen", &zenoh, "--store", &s(&dir.join("server.sqlite")),
-        "--fleet", "demo", "--api", &api, "--fleet-file", &s(&data.join("fleet.toml")),
+        "serve",
+        "--config",
+        "configs/server.toml",
+        "--listen",
+        &zenoh,
+        "--store",
+        &s(&dir.join("server.sqlite")),
+        "--fleet",
+        "demo",
+        "--api",
+        &api,
+        "--fleet-file",
+        &s(&data.join("fleet.toml")),
     ]
     .iter()
     .map(|a| a.to_string())
@@ -49,8 +60,21 @@ fn default_scenario_replays_through_separate_processes() {
         .iter()
         .map(|r| {
             let args: Vec<String> = [
-                "run", "--dataset", &s(&data.join(r)), "--config", "configs/agent.toml", "--robot", r, "--fleet", "demo",
-                "--connect", &zenoh, "--outbox", &s(&dir.join(&format!("outbox-{r}.sqlite"))), "--speed", "2",
+                "run",
+                "--dataset",
+                &s(&data.join(r)),
+                "--config",
+                "configs/agent.toml",
+                "--robot",
+                r,
+                "--fleet",
+                "demo",
+                "--connect",
+                &zenoh,
+                "--outbox",
+                &s(&dir.join(&format!("outbox-{r}.sqlite"))),
+                "--speed",
+                "2",
             ]
             .iter()
             .map(|a| a.to_string())
@@ -64,7 +88,8 @@ fn default_scenario_replays_through_separate_processes() {
     }
 
     // The report waits for the map to settle: the table the demo ends with.
-    let report = Command::new(bin("af-server")).args(["report", "--api", &api, "--settle", "3"]).output().expect("report");
+    let report =
+        Command::new(bin("af-server")).args(["report", "--api", &api, "--settle", "3"]).output().expect("report");
     let text = String::from_utf8_lossy(&report.stdout);
     println!("{text}");
     assert!(report.status.success(), "af-server report failed: {}", String::from_utf8_lossy(&report.stderr));
@@ -94,17 +119,24 @@ fn default_scenario_replays_through_separate_processes() {
     match chromium() {
         None => panic!("headless Chromium is needed for the viewer check (apt-get install chromium; `make test` does)"),
         Some(browser) => {
-            let shot = PathBuf::from(option_env!("CARGO_TARGET_TMPDIR").map_or_else(|| s(dir.path()), str::to_string)).join("fleet-replay-viewer.png");
+            let shot = PathBuf::from(option_env!("CARGO_TARGET_TMPDIR").map_or_else(|| s(dir.path()), str::to_string))
+                .join("fleet-replay-viewer.png");
             let base = [
-                "--headless".to_string(), "--no-sandbox".into(), "--disable-gpu".into(),
-                format!("--user-data-dir={}", s(&dir.join("chromium"))), "--window-size=1200,800".into(),
+                "--headless".to_string(),
+                "--no-sandbox".into(),
+                "--disable-gpu".into(),
+                format!("--user-data-dir={}", s(&dir.join("chromium"))),
+                "--window-size=1200,800".into(),
                 "--virtual-time-budget=8000".into(),
             ];
-            let dom = Command::new(&browser).args(&base).arg("--dump-dom").arg(format!("http://{api}/")).output().unwrap();
+            let dom =
+                Command::new(&browser).args(&base).arg("--dump-dom").arg(format!("http://{api}/")).output().unwrap();
             let dom = String::from_utf8_lossy(&dom.stdout).to_string();
             let attr = |name: &str| -> String {
                 let key = format!("{name}=\"");
-                dom.find(&key).map(|i| dom[i + key.len()..].split('"').next().unwrap_or("").to_string()).unwrap_or_default()
+                dom.find(&key)
+                    .map(|i| dom[i + key.len()..].split('"').next().unwrap_or("").to_string())
+                    .unwrap_or_default()
             };
             assert_eq!(attr("data-error"), "", "the viewer reported an error");
             let points: usize = attr("data-points").parse().unwrap_or(0);
@@ -112,7 +144,12 @@ fn default_scenario_replays_through_separate_processes() {
             println!("viewer: {points} points, {trajectories} trajectories");
             assert!(points > 100, "the viewer drew {points} map points");
             assert_eq!(trajectories, robots.len());
-            let st = Command::new(&browser).args(&base).arg(format!("--screenshot={}", s(&shot))).arg(format!("http://{api}/")).output().unwrap();
+            let st = Command::new(&browser)
+                .args(&base)
+                .arg(format!("--screenshot={}", s(&shot)))
+                .arg(format!("http://{api}/"))
+                .output()
+                .unwrap();
             assert!(st.status.success() && shot.is_file(), "no screenshot: {}", String::from_utf8_lossy(&st.stderr));
             println!("viewer screenshot: {}", shot.display());
         }

@@ -38,7 +38,10 @@ fn two_pseudo_robots_merge_with_joint_ate_under_5cm() {
     for (robot, frames) in [("kitchen_a", "0-249"), ("kitchen_b", "250-499")] {
         let log = dir.join(&format!("{robot}.afkl")).to_string_lossy().to_string();
         let odom = dir.join(&format!("{robot}-odom.txt")).to_string_lossy().to_string();
-        let out = run(&bin("af-agent"), &["vo", "--dataset", &seq_s, "--frames", frames, "--robot", robot, "--out", &odom, "--log", &log]);
+        let out = run(
+            &bin("af-agent"),
+            &["vo", "--dataset", &seq_s, "--frames", frames, "--robot", robot, "--out", &odom, "--log", &log],
+        );
         println!("{robot}: {}", out.trim());
         logs.push(log);
     }

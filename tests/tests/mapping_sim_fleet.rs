@@ -20,8 +20,14 @@ fn value(out: &str, key: &str) -> f64 {
 fn demo_fleet_merges_without_false_loops() {
     let data = generated("demo");
     let dir = TempDir::new("map-demo");
-    let mut args: Vec<String> = vec!["map".into(), "--vocab".into(), repo_root().join("configs/vocab/orb.afv").display().to_string()];
-    args.extend(["--out".into(), dir.join("map").display().to_string(), "--fleet".into(), data.join("fleet.toml").display().to_string()]);
+    let mut args: Vec<String> =
+        vec!["map".into(), "--vocab".into(), repo_root().join("configs/vocab/orb.afv").display().to_string()];
+    args.extend([
+        "--out".into(),
+        dir.join("map").display().to_string(),
+        "--fleet".into(),
+        data.join("fleet.toml").display().to_string(),
+    ]);
     args.push("--keyframes".into());
     for robot in ["spark1", "spark2"] {
         let log = dir.join(&format!("{robot}.afkl"));

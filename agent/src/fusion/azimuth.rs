@@ -90,9 +90,12 @@ pub fn region_to_band(
     // Sample the region finely enough that no pixel column is skipped inside the view (about 0.1 degree
     // per column for a 90 degree, 640 pixel camera; a coarser step would only matter for the ends).
     let steps = (((hi - lo) / 0.25).ceil() as usize).max(1);
-    let mut cols: Vec<Column> = (0..=steps).map(|k| azimuth_to_column(lo + (hi - lo) * k as f64 / steps as f64, depth, cam, t_cam_mic)).collect();
+    let mut cols: Vec<Column> = (0..=steps)
+        .map(|k| azimuth_to_column(lo + (hi - lo) * k as f64 / steps as f64, depth, cam, t_cam_mic))
+        .collect();
     cols.push(azimuth_to_column(peak_deg, depth, cam, t_cam_mic));
-    let inside: Vec<f64> = cols.iter().filter_map(|c| if let Column::Inside(u) = c { Some(*u) } else { None }).collect();
+    let inside: Vec<f64> =
+        cols.iter().filter_map(|c| if let Column::Inside(u) = c { Some(*u) } else { None }).collect();
     if inside.is_empty() {
         let strip = border_px.max(1);
         return match azimuth_to_column(peak_deg, depth, cam, t_cam_mic) {
@@ -106,7 +109,8 @@ pub fn region_to_band(
     // when it wraps around behind the camera to the other side.
     let n = steps + 1;
     for k in 0..n {
-        let near_inside = (k > 0 && matches!(cols[k - 1], Column::Inside(_))) || (k + 1 < n && matches!(cols[k + 1], Column::Inside(_)));
+        let near_inside = (k > 0 && matches!(cols[k - 1], Column::Inside(_)))
+            || (k + 1 < n && matches!(cols[k + 1], Column::Inside(_)));
         if !near_inside {
             continue;
         }
@@ -168,12 +172,17 @@ struct FloorHeight {
 
 impl FloorHeight {
     fn new(t_base_cam: &Isometry3<f64>) -> Self {
-        Self { row: t_base_cam.rotation.to_rotation_matrix().matrix().row(2).transpose(), z0: t_base_cam.translation.vector.z }
+        Self {
+            row: t_base_cam.rotation.to_rotation_matrix().matrix().row(2).transpose(),
+            z0: t_base_cam.translation.vector.z,
+        }
     }
 
     /// Whether pixel `(u, v)` at depth `z` (within the sensor range) is a point of a body standing on the floor.
     fn is_body(&self, cam: &Pinhole, prior: &ObstaclePrior, u: usize, v: usize, z: f64) -> bool {
-        z >= prior.depth_min && z <= prior.depth_max && self.row.dot(&cam.backproject(u as f64, v as f64, z)) + self.z0 >= FLOOR_CLEARANCE
+        z >= prior.depth_min
+            && z <= prior.depth_max
+            && self.row.dot(&cam.backproject(u as f64, v as f64, z)) + self.z0 >= FLOOR_CLEARANCE
     }
 }
 
@@ -254,7 +263,14 @@ pub const BODY_GAP_COLUMNS: usize = 4;
 /// the band placed at the peak then covers only part of a close body, and what it leaves out carries features
 /// that move with the body, worse for the odometry than no mask at all. The depth image says where the body
 /// really is.
-pub fn grow_along_body(band: Band, o: &ObstacleBand, depth: &[f32], cam: &Pinhole, prior: &ObstaclePrior, reach: f64) -> Band {
+pub fn grow_along_body(
+    band: Band,
+    o: &ObstacleBand,
+    depth: &[f32],
+    cam: &Pinhole,
+    prior: &ObstaclePrior,
+    reach: f64,
+) -> Band {
     let (w, h) = (cam.width, cam.height);
     if depth.len() != w * h || !(reach > 0.0) || !(o.depth > 0.0) || band.u0 > band.u1 {
         return band;
@@ -282,7 +298,12 @@ pub fn grow_along_body(band: Band, o: &ObstacleBand, depth: &[f32], cam: &Pinhol
 }
 
 /// The body test of [`grow_along_body`] for a body whose far side is at depth `far`.
-fn body_columns<'a>(depth: &'a [f32], cam: &'a Pinhole, prior: &'a ObstaclePrior, far: f64) -> impl Fn(usize) -> bool + 'a {
+fn body_columns<'a>(
+    depth: &'a [f32],
+    cam: &'a Pinhole,
+    prior: &'a ObstaclePrior,
+    far: f64,
+) -> impl Fn(usize) -> bool + 'a {
     let floor = FloorHeight::new(&prior.t_base_cam);
     let (w, h) = (cam.width, cam.height);
     let need = ((h / 2) as f64 * BODY_COLUMN_FRACTION).ceil() as usize;
@@ -305,7 +326,13 @@ fn body_columns<'a>(depth: &'a [f32], cam: &'a Pinhole, prior: &'a ObstaclePrior
 /// silent (a talker pausing between sentences): the nearest body in `prev`'s columns, if its depth moved by
 /// at most the prior's half-width, narrowed to the columns it still covers there and followed
 /// [`grow_along_body`] up to `reach` metres beyond them. `None` when no such body is left in those columns.
-pub fn refind_body(prev: &ObstacleBand, depth: &[f32], cam: &Pinhole, prior: &ObstaclePrior, reach: f64) -> Option<ObstacleBand> {
+pub fn refind_body(
+    prev: &ObstacleBand,
+    depth: &[f32],
+    cam: &Pinhole,
+    prior: &ObstaclePrior,
+    reach: f64,
+) -> Option<ObstacleBand> {
     let (w, h) = (cam.width, cam.height);
     if depth.len() != w * h || prev.band.u1 < 0 || prev.band.u0 > w as i64 - 1 {
         return None;

@@ -35,7 +35,13 @@ impl KeyframeExporter {
     }
 
     /// The wire keyframe of the odometry's keyframe `kf` of `epoch`, and its id.
-    pub fn export(&mut self, epoch: u32, kf: &KeyFrame, camera: &CameraIntrinsics, masked_fraction: f64) -> (KeyframeId, Keyframe) {
+    pub fn export(
+        &mut self,
+        epoch: u32,
+        kf: &KeyFrame,
+        camera: &CameraIntrinsics,
+        masked_fraction: f64,
+    ) -> (KeyframeId, Keyframe) {
         let (next, prev) = self.epochs.entry(epoch).or_insert((0, None));
         let seq = *next;
         *next += 1;

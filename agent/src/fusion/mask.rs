@@ -21,7 +21,11 @@ impl Mask {
     /// From a grey image of the same layout (the simulator's masks: 255 = dynamic object); any non-zero
     /// pixel is masked.
     pub fn from_bytes(width: usize, height: usize, bytes: &[u8]) -> Option<Self> {
-        (bytes.len() == width * height).then(|| Self { width, height, data: bytes.iter().map(|&b| (b != 0) as u8).collect() })
+        (bytes.len() == width * height).then(|| Self {
+            width,
+            height,
+            data: bytes.iter().map(|&b| (b != 0) as u8).collect(),
+        })
     }
 
     pub fn width(&self) -> usize {
@@ -218,7 +222,8 @@ mod tests {
     fn polygon_fill_matches_the_area() {
         // A 40 x 20 axis-aligned rectangle, with pixel centres counted inclusively on the border.
         let mut m = Mask::new(100, 100);
-        let rect = [Vector2::new(10.0, 10.0), Vector2::new(50.0, 10.0), Vector2::new(50.0, 30.0), Vector2::new(10.0, 30.0)];
+        let rect =
+            [Vector2::new(10.0, 10.0), Vector2::new(50.0, 10.0), Vector2::new(50.0, 30.0), Vector2::new(10.0, 30.0)];
         m.fill_convex_polygon(&rect);
         assert_eq!(m.count(), 41 * 21);
         // A right triangle with legs of 60 pixels: about half of 60 x 60.
@@ -257,7 +262,8 @@ mod tests {
     fn depth_gated_columns_keep_the_background() {
         let mut m = Mask::new(4, 3);
         // Rows: an obstacle at 1 m, a wall at 4 m behind it, no depth.
-        let d = DepthImage::from_vec(4, 3, vec![1.0, 1.0, 1.0, 1.0, 4.0, 4.0, 2.5, 4.0, 0.0, 0.0, f32::NAN, 0.0]).unwrap();
+        let d =
+            DepthImage::from_vec(4, 3, vec![1.0, 1.0, 1.0, 1.0, 4.0, 4.0, 2.5, 4.0, 0.0, 0.0, f32::NAN, 0.0]).unwrap();
         m.fill_columns_nearer(1, 7, &d, 2.5);
         let want = [0, 1, 1, 1, 0, 0, 1, 0, 0, 1, 1, 1];
         assert_eq!(m.as_bytes(), &want);

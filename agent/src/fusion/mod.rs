@@ -18,8 +18,13 @@ pub mod mask;
 pub mod peers;
 pub mod replay;
 
-pub use azimuth::{Band, Column, ObstacleBand, ObstaclePrior, azimuth_to_column, grow_along_body, obstacle_to_band, refind_body, region_to_band};
+pub use azimuth::{
+    Band, Column, ObstacleBand, ObstaclePrior, azimuth_to_column, grow_along_body, obstacle_to_band, refind_body,
+    region_to_band,
+};
+pub use export::{KeyframeExporter, hello_from_calibration};
 pub use mask::Mask;
 pub use peers::{PeerBox, far_depth, project_box};
-pub use export::{KeyframeExporter, hello_from_calibration};
-pub use replay::{MaskConfig, MaskMode, NoHooks, ReplayError, ReplayHooks, ReplayOptions, ReplayResult, VoConfig, replay, replay_with};
+pub use replay::{
+    MaskConfig, MaskMode, NoHooks, ReplayError, ReplayHooks, ReplayOptions, ReplayResult, VoConfig, replay, replay_with,
+};

@@ -82,7 +82,8 @@ fn convex_hull(mut pts: Vec<Vector2<f64>>) -> Vec<Vector2<f64>> {
     if pts.len() < 3 {
         return pts;
     }
-    let cross = |o: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);
+    let cross =
+        |o: &Vector2<f64>, a: &Vector2<f64>, b: &Vector2<f64>| (a.x - o.x) * (b.y - o.y) - (a.y - o.y) * (b.x - o.x);
     let mut hull: Vec<Vector2<f64>> = Vec::with_capacity(2 * pts.len());
     // Lower hull left to right, then upper hull right to left; the upper pass never pops into the lower.
     for p in &pts {
@@ -141,10 +142,16 @@ mod tests {
         // A robot 3 m to the camera's right, base on the floor (y down: floor at y = +1), 0.6 m tall box
         // centred 0.3 m above its base. Seen from a camera turned 90 degrees right (looking along +x).
         let peer = PeerBox {
-            t_world_base: Isometry3::from_parts(Translation3::new(3.0, 1.0, 0.0), UnitQuaternion::from_euler_angles(0.0, 0.7, 0.0)),
+            t_world_base: Isometry3::from_parts(
+                Translation3::new(3.0, 1.0, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, 0.7, 0.0),
+            ),
             footprint: Footprint { size: [0.4, 0.4, 0.6], center: None },
         };
-        let t_world_cam = Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_euler_angles(0.0, std::f64::consts::FRAC_PI_2, 0.0));
+        let t_world_cam = Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_euler_angles(0.0, std::f64::consts::FRAC_PI_2, 0.0),
+        );
         let poly = project_box(&cam(), &t_world_cam, &peer).unwrap();
         // Every corner, projected directly, lies inside or on the hull.
         for c in peer.corners() {

@@ -28,16 +28,19 @@ use std::time::Instant;
 
 use af_common::config::{Calibration, Footprint};
 use af_common::dataset::{Dataset, DatasetError, Fleet, FrameRange, OpenOptions, RgbdFrame};
+use af_common::protocol::{Keyframe, KeyframeId};
 use af_common::se3;
 use af_common::tum::{Trajectory, TrajectoryError};
 use af_ssl::{Localizer, Peak, SslConfig, SslError};
-use af_common::protocol::{Keyframe, KeyframeId};
 use af_vo::{FrameResult, KeyframeRecord, Pinhole, TrackState, Tracker, TrackerConfig, VoError};
 use image::GrayImage;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use super::azimuth::{Band, Column, ObstacleBand, azimuth_to_column, ObstaclePrior, grow_along_body, obstacle_to_band, refind_body, region_to_band};
+use super::azimuth::{
+    Band, Column, ObstacleBand, ObstaclePrior, azimuth_to_column, grow_along_body, obstacle_to_band, refind_body,
+    region_to_band,
+};
 use super::export::KeyframeExporter;
 use super::mask::Mask;
 use super::peers::{PeerBox, far_depth, project_box};
@@ -156,8 +159,10 @@ pub struct VoConfig {
 
 impl VoConfig {
     pub fn load(path: &Path) -> Result<Self, ReplayError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ReplayError::Config { path: path.into(), message: e.to_string() })?;
-        let cfg: Self = toml::from_str(&text).map_err(|e| ReplayError::Config { path: path.into(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ReplayError::Config { path: path.into(), message: e.to_string() })?;
+        let cfg: Self =
+            toml::from_str(&text).map_err(|e| ReplayError::Config { path: path.into(), message: e.to_string() })?;
         cfg.tracker.validate().map_err(|e| ReplayError::Config { path: path.into(), message: e.to_string() })?;
         if !(cfg.masks.min_source_distance > 0.0) || cfg.masks.border_px < 1 {
             return Err(ReplayError::Config {
@@ -209,7 +214,12 @@ pub trait ReplayHooks {
     }
     /// This camera's world pose and the peers' boxes at `stamp`, given the odometry's latest pose; `None`
     /// while the robot is not in the world frame. Only asked with [`ReplayOptions::live_peers`].
-    fn peers(&mut self, _stamp: f64, _epoch: u32, _t_odom_cam: &Isometry3<f64>) -> Option<(Isometry3<f64>, Vec<PeerBox>)> {
+    fn peers(
+        &mut self,
+        _stamp: f64,
+        _epoch: u32,
+        _t_odom_cam: &Isometry3<f64>,
+    ) -> Option<(Isometry3<f64>, Vec<PeerBox>)> {
         None
     }
     /// Every tracked (or lost) frame.
@@ -289,7 +299,11 @@ impl MaskScore {
             dyn_px += (d != 0) as usize;
         }
         let n = dynamic.len().max(1) as f64;
-        Self { dynamic: dyn_px as f64 / n, recall: if dyn_px == 0 { 1.0 } else { hit as f64 / dyn_px as f64 }, excess: extra as f64 / n }
+        Self {
+            dynamic: dyn_px as f64 / n,
+            recall: if dyn_px == 0 { 1.0 } else { hit as f64 / dyn_px as f64 },
+            excess: extra as f64 / n,
+        }
     }
 }
 
@@ -330,7 +344,11 @@ impl ReplayResult {
     }
 
     pub fn mask_mean(&self) -> f64 {
-        if self.frames.is_empty() { 0.0 } else { self.frames.iter().map(|f| f.mask_fraction).sum::<f64>() / self.frames.len() as f64 }
+        if self.frames.is_empty() {
+            0.0
+        } else {
+            self.frames.iter().map(|f| f.mask_fraction).sum::<f64>() / self.frames.len() as f64
+        }
     }
 
     /// Tracking rate (feature extraction + tracking), frames per second.
@@ -373,9 +391,7 @@ impl ReplayResult {
 
 /// Grey value of an RGB pixel (ITU-R BT.601 luma, as OpenCV's RGB2GRAY).
 pub fn gray_from_rgb(rgb: &[u8]) -> Vec<u8> {
-    rgb.chunks_exact(3)
-        .map(|p| ((77 * p[0] as u32 + 150 * p[1] as u32 + 29 * p[2] as u32 + 128) >> 8) as u8)
-        .collect()
+    rgb.chunks_exact(3).map(|p| ((77 * p[0] as u32 + 150 * p[1] as u32 + 29 * p[2] as u32 + 128) >> 8) as u8).collect()
 }
 
 /// Replays the dataset in `dir`.
@@ -392,10 +408,14 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
     let cam = Pinhole::from_intrinsics(&cal.camera);
     let mode_err = |message: String| ReplayError::Mode { dir: dir.to_path_buf(), message };
 
-    let mut ssl = if mode.uses_ssl() { Some(SslStream::open(&dataset, &cal, &opts.ssl).map_err(|e| match e {
-        SslOpenError::Missing(m) => mode_err(m),
-        SslOpenError::Ssl(e) => ReplayError::Ssl(e),
-    })?) } else { None };
+    let mut ssl = if mode.uses_ssl() {
+        Some(SslStream::open(&dataset, &cal, &opts.ssl).map_err(|e| match e {
+            SslOpenError::Missing(m) => mode_err(m),
+            SslOpenError::Ssl(e) => ReplayError::Ssl(e),
+        })?)
+    } else {
+        None
+    };
     let obstacle = ObstaclePrior {
         half_width: if mode.uses_ssl() { obstacle_half_width(dir, dataset.robot_id(), &cfg.masks)? } else { 0.0 },
         window_deg: 360.0 / opts.ssl.directions as f64,
@@ -406,7 +426,9 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
     let offline_peers = mode.uses_peers() && !opts.live_peers;
     let peers = if offline_peers { peer_tracks(dir, &dataset)? } else { Vec::new() };
     if offline_peers && !dataset.has_ground_truth() {
-        return Err(mode_err("--mask peers needs groundtruth.txt: offline, the robot's own camera pose comes from it".into()));
+        return Err(mode_err(
+            "--mask peers needs groundtruth.txt: offline, the robot's own camera pose comes from it".into(),
+        ));
     }
     if mode == MaskMode::Oracle && dataset.frames().iter().all(|f| f.mask_path.is_none()) {
         return Err(mode_err("--mask oracle needs the simulator's masks (masks.txt and masks/)".into()));
@@ -433,7 +455,8 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
         let ds = &dataset;
         scope.spawn(move || {
             for i in 0..ds.len() {
-                let item = ds.frame(i).and_then(|f| if want_oracle { ds.mask(i).map(|m| (f, m)) } else { Ok((f, None)) });
+                let item =
+                    ds.frame(i).and_then(|f| if want_oracle { ds.mask(i).map(|m| (f, m)) } else { Ok((f, None)) });
                 let stop = item.is_err();
                 if tx.send(item).is_err() || stop {
                     break;
@@ -465,14 +488,30 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                     if !peaks.is_empty() {
                         let depth = source_depth(&frame.depth.data, cfg.masks.min_source_distance);
                         for p in peaks {
-                            let b = region_to_band(p.left_deg, p.azimuth_deg, p.right_deg, depth, &cam, &t_cam_mic, cfg.masks.border_px);
-                            match obstacle_to_band(p.azimuth_deg, depth, &frame.depth.data, &cam, &t_cam_mic, &obstacle) {
+                            let b = region_to_band(
+                                p.left_deg,
+                                p.azimuth_deg,
+                                p.right_deg,
+                                depth,
+                                &cam,
+                                &t_cam_mic,
+                                cfg.masks.border_px,
+                            );
+                            match obstacle_to_band(p.azimuth_deg, depth, &frame.depth.data, &cam, &t_cam_mic, &obstacle)
+                            {
                                 Some(o) if cfg.masks.depth_gate => {
                                     let u = Band { u0: b.u0.min(o.band.u0), u1: b.u1.max(o.band.u1) };
                                     // A source outside the view reaches in by the prior's half-width at most;
                                     // what lies at the border is something else.
-                                    let inside = matches!(azimuth_to_column(p.azimuth_deg, o.depth, &cam, &t_cam_mic), Column::Inside(_));
-                                    let reach = if inside && o.depth <= cfg.masks.body_max_depth { cfg.masks.body_reach } else { 0.0 };
+                                    let inside = matches!(
+                                        azimuth_to_column(p.azimuth_deg, o.depth, &cam, &t_cam_mic),
+                                        Column::Inside(_)
+                                    );
+                                    let reach = if inside && o.depth <= cfg.masks.body_max_depth {
+                                        cfg.masks.body_reach
+                                    } else {
+                                        0.0
+                                    };
                                     let g = grow_along_body(u, &o, &frame.depth.data, &cam, &obstacle, reach);
                                     mask.fill_columns_nearer(g.u0, g.u1, &frame.depth, o.far);
                                     if reach > 0.0 {
@@ -525,7 +564,10 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
                     })?;
                     for p in &peers {
                         if let Some(t_world_cam) = pose_at(&p.ground_truth, frame.stamp, 0.1) {
-                            add_peer(&own, &PeerBox { t_world_base: t_world_cam * p.t_base_cam.inverse(), footprint: p.footprint });
+                            add_peer(
+                                &own,
+                                &PeerBox { t_world_base: t_world_cam * p.t_base_cam.inverse(), footprint: p.footprint },
+                            );
                         }
                     }
                 }
@@ -625,14 +667,15 @@ fn obstacle_half_width(dir: &Path, own_id: &str, masks: &MaskConfig) -> Result<f
     if !masks.obstacle_size_from_fleet {
         return Ok(masks.obstacle_half_width);
     }
-    let Some(file) = dir.canonicalize().ok().and_then(|d| d.parent().map(|p| p.join(af_common::dataset::FLEET_FILE))) else {
+    let Some(file) = dir.canonicalize().ok().and_then(|d| d.parent().map(|p| p.join(af_common::dataset::FLEET_FILE)))
+    else {
         return Ok(masks.obstacle_half_width);
     };
     if !file.is_file() {
         return Ok(masks.obstacle_half_width);
     }
-    let fleet: af_common::config::FleetConfig =
-        af_common::config::load(&file).map_err(|e| ReplayError::Config { path: file.clone(), message: e.to_string() })?;
+    let fleet: af_common::config::FleetConfig = af_common::config::load(&file)
+        .map_err(|e| ReplayError::Config { path: file.clone(), message: e.to_string() })?;
     if !fleet.robots.iter().any(|r| r.id == own_id) {
         return Ok(masks.obstacle_half_width);
     }
@@ -673,10 +716,11 @@ struct PeerTrack {
 
 /// The other robots listed in the `fleet.toml` of the dataset's parent folder.
 fn peer_tracks(dir: &Path, own: &Dataset) -> Result<Vec<PeerTrack>, ReplayError> {
-    let root = dir.canonicalize().ok().and_then(|d| d.parent().map(Path::to_path_buf)).ok_or_else(|| ReplayError::Mode {
-        dir: dir.to_path_buf(),
-        message: "--mask peers needs the scenario's fleet.toml in the parent folder".into(),
-    })?;
+    let root =
+        dir.canonicalize().ok().and_then(|d| d.parent().map(Path::to_path_buf)).ok_or_else(|| ReplayError::Mode {
+            dir: dir.to_path_buf(),
+            message: "--mask peers needs the scenario's fleet.toml in the parent folder".into(),
+        })?;
     let fleet_file = root.join(af_common::dataset::FLEET_FILE);
     if !fleet_file.is_file() {
         return Err(ReplayError::Mode {
@@ -737,21 +781,24 @@ struct SslStream {
 
 impl SslStream {
     fn open(dataset: &Dataset, cal: &Calibration, ssl_cfg: &SslConfig) -> Result<Self, SslOpenError> {
-        let track = dataset.audio().ok_or_else(|| SslOpenError::Missing("--mask ssl needs audio.wav and audio.txt (this dataset has no audio: use --mask none)".into()))?;
-        let mics = cal.microphones.as_ref().ok_or_else(|| SslOpenError::Missing("--mask ssl needs [microphones] in calibration.toml".into()))?;
-        let t_cam_mic = cal.t_cam_mic.as_ref().ok_or_else(|| SslOpenError::Missing("--mask ssl needs T_cam_mic in calibration.toml".into()))?.to_isometry();
+        let track = dataset.audio().ok_or_else(|| {
+            SslOpenError::Missing(
+                "--mask ssl needs audio.wav and audio.txt (this dataset has no audio: use --mask none)".into(),
+            )
+        })?;
+        let mics = cal
+            .microphones
+            .as_ref()
+            .ok_or_else(|| SslOpenError::Missing("--mask ssl needs [microphones] in calibration.toml".into()))?;
+        let t_cam_mic = cal
+            .t_cam_mic
+            .as_ref()
+            .ok_or_else(|| SslOpenError::Missing("--mask ssl needs T_cam_mic in calibration.toml".into()))?
+            .to_isometry();
         let geometry = af_ssl::ArrayGeometry::new(mics.positions_in_channel_order())?;
         let audio = af_ssl::Audio::read_wav(&track.path)?.resampled(ssl_cfg.sample_rate_hz)?;
         let localizer = Localizer::new(geometry, ssl_cfg.clone())?.with_start_time(track.start);
-        Ok(Self {
-            localizer,
-            audio,
-            next: 0,
-            start: track.start,
-            peaks: Vec::new(),
-            t_cam_mic,
-            last_measured: None,
-        })
+        Ok(Self { localizer, audio, next: 0, start: track.start, peaks: Vec::new(), t_cam_mic, last_measured: None })
     }
 
     /// Tells the localiser how far the array turned (about its normal) between the last two frames the
@@ -803,7 +850,8 @@ mod tests {
         let dev: af_common::config::DeviceConfig =
             af_common::config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/azure_kinect.toml")).unwrap();
         let t_cam_mic = dev.t_cam_mic.to_isometry();
-        let cam0 = Isometry3::from_parts(Translation3::new(1.0, 2.0, 0.5), UnitQuaternion::from_euler_angles(0.1, -0.4, 0.2));
+        let cam0 =
+            Isometry3::from_parts(Translation3::new(1.0, 2.0, 0.5), UnitQuaternion::from_euler_angles(0.1, -0.4, 0.2));
         // Turning left (anticlockwise seen from above) is a rotation about the camera's -y axis.
         let left = UnitQuaternion::from_axis_angle(&-Vector3::y_axis(), 12f64.to_radians());
         let cam1 = Isometry3::from_parts(cam0.translation, cam0.rotation * left);

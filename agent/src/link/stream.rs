@@ -62,7 +62,13 @@ pub struct StreamArgs {
 impl StreamArgs {
     /// The configuration file with the command-line overrides applied and checked.
     pub fn load(&self) -> anyhow::Result<AgentConfig> {
-        load_agent_config(&self.config, self.robot.as_deref(), self.fleet.as_deref(), &self.connect, self.outbox.as_deref())
+        load_agent_config(
+            &self.config,
+            self.robot.as_deref(),
+            self.fleet.as_deref(),
+            &self.connect,
+            self.outbox.as_deref(),
+        )
     }
 }
 
@@ -159,7 +165,11 @@ pub fn run(args: &StreamArgs) -> anyhow::Result<()> {
     let s = link.status();
     af_common::outln!(
         "af-agent stream: robot {id}: queued seqs {first}..{} in {queued_s:.2} s; {} sent, {} rewinds, {} acknowledged, {} pending",
-        args.synthetic, s.sent, s.rewinds, s.acknowledged, s.pending.keyframes
+        args.synthetic,
+        s.sent,
+        s.rewinds,
+        s.acknowledged,
+        s.pending.keyframes
     );
     link.close();
     if !drained {

@@ -185,10 +185,7 @@ impl SslConfig {
                 return bad(format!("{name} must be positive and finite, got {v}"));
             }
         }
-        for (name, v) in [
-            ("speech_quantile", self.speech_quantile),
-            ("noise_quantile", self.noise_quantile),
-        ] {
+        for (name, v) in [("speech_quantile", self.speech_quantile), ("noise_quantile", self.noise_quantile)] {
             if !(v > 0.0 && v < 1.0) {
                 return bad(format!("{name} must lie in (0, 1), got {v}"));
             }
@@ -251,7 +248,8 @@ impl SslConfig {
         // The small epsilon keeps 0.2 s / 8 ms = 25 from rounding up to 26 through floating-point noise.
         let smoothing_frames = ((self.psd_smoothing_s / hop_s) - 1e-9).ceil().max(1.0) as usize;
         let beta = (smoothing_frames as f64 - 1.0) / (smoothing_frames as f64 + 1.0);
-        let window_frames = (self.noise_window_s * self.sample_rate_hz as f64 / self.hop_len as f64 + 1e-9).floor() as i64;
+        let window_frames =
+            (self.noise_window_s * self.sample_rate_hz as f64 / self.hop_len as f64 + 1e-9).floor() as i64;
         let min_window = window_frames - smoothing_frames as i64 + 1;
         if min_window < 1 {
             return Err(SslError::Config(format!(
@@ -274,12 +272,8 @@ impl SslConfig {
                 self.ctf_taps
             )));
         }
-        let thresholds = mcmt::Thresholds::compute(
-            smoothing_frames,
-            min_window,
-            self.speech_quantile,
-            self.noise_quantile,
-        );
+        let thresholds =
+            mcmt::Thresholds::compute(smoothing_frames, min_window, self.speech_quantile, self.noise_quantile);
         Ok(Derived {
             mics,
             bins: self.bin_last - self.bin_first + 1,

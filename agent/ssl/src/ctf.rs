@@ -432,7 +432,13 @@ fn group_generic<const FMA: bool>(a: GroupArgs<'_>) {
 /// For rows `rows_from..rows_to` and the C columns `cols`: W[i][c] -= sum_{k < kmax} W[i][k] conj(W[c][k]),
 /// rows four at a time.
 #[inline(always)]
-fn update_rows<const FMA: bool, const C: usize>(w: &mut [C8], cols: [usize; C], rows_from: usize, rows_to: usize, kmax: usize) {
+fn update_rows<const FMA: bool, const C: usize>(
+    w: &mut [C8],
+    cols: [usize; C],
+    rows_from: usize,
+    rows_to: usize,
+    kmax: usize,
+) {
     let col_off = cols.map(off);
     let mut i = rows_from;
     while i + 4 <= rows_to {

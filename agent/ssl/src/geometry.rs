@@ -134,6 +134,8 @@ mod tests {
         // Source on +x: mic 1 (at x = 0.1) hears it 0.1/c earlier.
         let c = 343.0;
         assert!((g.arrival_offset(1, 0.0, c) + 0.1 / c).abs() < 1e-15);
-        assert!((g.pair_delay(0, 1, 0.0, c) - (g.arrival_offset(1, 0.0, c) - g.arrival_offset(0, 0.0, c))).abs() < 1e-15);
+        assert!(
+            (g.pair_delay(0, 1, 0.0, c) - (g.arrival_offset(1, 0.0, c) - g.arrival_offset(0, 0.0, c))).abs() < 1e-15
+        );
     }
 }

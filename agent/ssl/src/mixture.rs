@@ -42,7 +42,8 @@ pub fn extract_features(
         // a = P[j0,i0] / P[i0,i0]: reference i. b = P[j0,j0] / P[i0,j0]: reference j, inverted.
         let a = block[i * mics + j] / block[i * mics + i];
         let b = block[j * mics + j] / block[j * mics + i];
-        let s = ((Complex64::new(1.0, 0.0) + a * b.conj()).norm_sqr() / ((1.0 + a.norm_sqr()) * (1.0 + b.norm_sqr()))).sqrt();
+        let s = ((Complex64::new(1.0, 0.0) + a * b.conj()).norm_sqr() / ((1.0 + a.norm_sqr()) * (1.0 + b.norm_sqr())))
+            .sqrt();
         if s > consistency_min && s.is_finite() {
             let c = normalise_and_fold((a + b) * 0.5);
             if c.re.is_finite() && c.im.is_finite() && out.len() < out.capacity() {

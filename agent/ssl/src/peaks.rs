@@ -45,7 +45,8 @@ pub fn find_peaks(
                     (azimuths_deg[i] - half, azimuths_deg[i] + half)
                 }
             };
-            let peak = Peak { direction: i, azimuth_deg: azimuths_deg[i], weight: w[i], left_deg: left, right_deg: right };
+            let peak =
+                Peak { direction: i, azimuth_deg: azimuths_deg[i], weight: w[i], left_deg: left, right_deg: right };
             insert_sorted(out, peak, max_peaks);
         }
     }

@@ -85,7 +85,11 @@ impl SrpPhat {
         &self.azimuths
     }
 
-    pub fn push_planar<S: Sample>(&mut self, channels: &[&[S]], mut on_frame: impl FnMut(&SrpFrame<'_>)) -> Result<usize> {
+    pub fn push_planar<S: Sample>(
+        &mut self,
+        channels: &[&[S]],
+        mut on_frame: impl FnMut(&SrpFrame<'_>),
+    ) -> Result<usize> {
         if channels.len() != self.stft.mics() {
             return Err(SslError::ChannelMismatch { expected: self.stft.mics(), got: channels.len() });
         }

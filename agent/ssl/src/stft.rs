@@ -31,11 +31,7 @@ impl Stft {
         // Symmetric Hamming, as MATLAB's hamming(N) used by the reference implementation.
         let window = (0..n)
             .map(|i| {
-                if n == 1 {
-                    1.0
-                } else {
-                    0.54 - 0.46 * (2.0 * std::f64::consts::PI * i as f64 / (n - 1) as f64).cos()
-                }
+                if n == 1 { 1.0 } else { 0.54 - 0.46 * (2.0 * std::f64::consts::PI * i as f64 / (n - 1) as f64).cos() }
             })
             .collect();
         let fft = FftPlanner::new().plan_fft_forward(cfg.fft_len);

@@ -103,9 +103,11 @@ pub fn moving_plane_wave(
                     continue;
                 }
                 let x = i as f64 - frac;
-                let sinc = if x.abs() < 1e-12 { 1.0 } else { (std::f64::consts::PI * x).sin() / (std::f64::consts::PI * x) };
+                let sinc =
+                    if x.abs() < 1e-12 { 1.0 } else { (std::f64::consts::PI * x).sin() / (std::f64::consts::PI * x) };
                 let u = (x + HALF as f64) / (2.0 * HALF as f64);
-                let win = 0.42 - 0.5 * (2.0 * std::f64::consts::PI * u).cos() + 0.08 * (4.0 * std::f64::consts::PI * u).cos();
+                let win =
+                    0.42 - 0.5 * (2.0 * std::f64::consts::PI * u).cos() + 0.08 * (4.0 * std::f64::consts::PI * u).cos();
                 acc += src[idx as usize] * sinc * win;
             }
             ch[t] = acc;
@@ -167,7 +169,14 @@ pub fn speech_like(seconds: f64, fs: f64, seed: u64) -> Vec<f64> {
 
 /// Spatially diffuse noise: independent white noise arriving from `directions` azimuths evenly spread around the
 /// array (random offset), normalised to unit RMS per channel.
-pub fn diffuse_noise(geometry: &ArrayGeometry, seconds: f64, fs: f64, c: f64, directions: usize, seed: u64) -> Vec<Vec<f64>> {
+pub fn diffuse_noise(
+    geometry: &ArrayGeometry,
+    seconds: f64,
+    fs: f64,
+    c: f64,
+    directions: usize,
+    seed: u64,
+) -> Vec<Vec<f64>> {
     let n = (seconds * fs) as usize;
     let mut rng = Noise::new(seed);
     let offset = rng.uniform() * 360.0;
@@ -248,7 +257,11 @@ mod tests {
         let g = ArrayGeometry::centre_and_ring(6, 0.04, 90.0).unwrap();
         // Content up to 5 kHz: the 64-tap interpolator is flat there (speech_like's fricatives reach Nyquist).
         let src: Vec<f64> = (0..4800)
-            .map(|t| (1..=25).map(|h| (2.0 * std::f64::consts::PI * 197.0 * h as f64 * t as f64 / 16000.0 + h as f64).sin()).sum())
+            .map(|t| {
+                (1..=25)
+                    .map(|h| (2.0 * std::f64::consts::PI * 197.0 * h as f64 * t as f64 / 16000.0 + h as f64).sin())
+                    .sum()
+            })
             .collect();
         let a = plane_wave(&g, 33.0, &src, 16000.0, 343.0);
         let b = moving_plane_wave(&g, |_| 33.0, &src, 16000.0, 343.0);

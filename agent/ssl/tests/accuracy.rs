@@ -64,7 +64,8 @@ fn static_source_any_azimuth_within_5_degrees_after_half_a_second() {
         let errs: Vec<Option<f64>> = frames.iter().map(|&f| top_error(&out[f].peaks, az)).collect();
         let s = score(&errs, 5.0);
         let srp = run_srp(&g, &x, 1);
-        let srp_errs: Vec<Option<f64>> = frames.iter().map(|&f| srp[f].1.first().map(|a| angle_diff_deg(*a, az))).collect();
+        let srp_errs: Vec<Option<f64>> =
+            frames.iter().map(|&f| srp[f].1.first().map(|a| angle_diff_deg(*a, az))).collect();
         let ss = score(&srp_errs, 5.0);
         println!(
             "static az {az:7.1} ({kind}): dp-rtf {} frames, detected {:.1}%, within 5 deg {:.1}%, mean err {:.2} | srp-phat within 5 deg {:.1}%, mean err {:.2}",
@@ -109,14 +110,14 @@ fn two_sources_60_or_more_degrees_apart_are_both_found() {
         for (s, (t, mask)) in [a, b].iter().zip(&masks).enumerate() {
             let frames = eval_frames(&times, mask, from);
             let n = frames.len().max(1) as f64;
-            found[s] = frames.iter().filter(|&&f| nearest_error(&out[f].peaks, *t).is_some_and(|e| e <= 10.0)).count() as f64 / n;
-            srp_found[s] = frames
-                .iter()
-                .filter(|&&f| srp[f].1.iter().any(|p| angle_diff_deg(*p, *t) <= 10.0))
-                .count() as f64
+            found[s] = frames.iter().filter(|&&f| nearest_error(&out[f].peaks, *t).is_some_and(|e| e <= 10.0)).count()
+                as f64
                 / n;
+            srp_found[s] =
+                frames.iter().filter(|&&f| srp[f].1.iter().any(|p| angle_diff_deg(*p, *t) <= 10.0)).count() as f64 / n;
         }
-        let both_frames: Vec<usize> = (0..out.len()).filter(|&f| times[f] >= from && masks[0][f] && masks[1][f]).collect();
+        let both_frames: Vec<usize> =
+            (0..out.len()).filter(|&f| times[f] >= from && masks[0][f] && masks[1][f]).collect();
         let both = both_frames
             .iter()
             .filter(|&&f| [a, b].iter().all(|t| nearest_error(&out[f].peaks, *t).is_some_and(|e| e <= 10.0)))
@@ -129,8 +130,10 @@ fn two_sources_60_or_more_degrees_apart_are_both_found() {
             avg.iter_mut().zip(&out[f].weights).for_each(|(s, w)| *s += w / later.len() as f64);
         }
         let az = azimuths();
-        let mut peaks: Vec<(f64, f64)> =
-            (0..72).filter(|&i| avg[i] > avg[(i + 71) % 72] && avg[i] >= avg[(i + 1) % 72]).map(|i| (avg[i], az[i])).collect();
+        let mut peaks: Vec<(f64, f64)> = (0..72)
+            .filter(|&i| avg[i] > avg[(i + 71) % 72] && avg[i] >= avg[(i + 1) % 72])
+            .map(|i| (avg[i], az[i]))
+            .collect();
         peaks.sort_by(|x, y| y.0.total_cmp(&x.0));
         println!(
             "two sources {a} / {b} ({kind}): dp-rtf found within 10 deg while talking: {:.1}% / {:.1}%, both in {:.1}% of {} double-talk frames; mean-weight peaks {:?} | srp-phat top-2: {:.1}% / {:.1}%",
@@ -144,7 +147,10 @@ fn two_sources_60_or_more_degrees_apart_are_both_found() {
         );
         assert!(peaks.len() >= 2);
         for t in [a, b] {
-            assert!(peaks[..2].iter().any(|p| angle_diff_deg(p.1, t) <= 5.0), "source at {t} not among the two mean-weight peaks {peaks:?}");
+            assert!(
+                peaks[..2].iter().any(|p| angle_diff_deg(p.1, t) <= 5.0),
+                "source at {t} not among the two mean-weight peaks {peaks:?}"
+            );
         }
         // In double talk the louder talker dominates many frames (W-disjoint orthogonality only holds per bin),
         // so each talker must be found repeatedly, not in every frame it speaks.
@@ -200,7 +206,8 @@ fn talker_starting_beside_a_steady_machine_gets_his_own_peak() {
         let times: Vec<f64> = out.iter().map(|o| o.time_s).collect();
         let active = active_mask(&dry_talk, &times, (2.0 / C * FS) as usize);
         let frames = eval_frames(&times, &active, onset(&times, &active) + 0.5);
-        let hit = frames.iter().filter(|&&f| nearest_error(&out[f].peaks, talker_az).is_some_and(|e| e <= 10.0)).count();
+        let hit =
+            frames.iter().filter(|&&f| nearest_error(&out[f].peaks, talker_az).is_some_and(|e| e <= 10.0)).count();
         (hit as f64 / frames.len().max(1) as f64, frames.len())
     };
     let (shipped, frames) = found(SslConfig::default());
@@ -236,7 +243,8 @@ fn reverberant_room_rt60_half_a_second_mean_error_within_10_degrees() {
         let frames = eval_frames(&times, &active, onset(&times, &active) + 0.5);
         let errs: Vec<Option<f64>> = frames.iter().map(|&f| top_error(&out[f].peaks, az)).collect();
         let s = score(&errs, 10.0);
-        let srp_errs: Vec<Option<f64>> = frames.iter().map(|&f| srp[f].1.first().map(|a| angle_diff_deg(*a, az))).collect();
+        let srp_errs: Vec<Option<f64>> =
+            frames.iter().map(|&f| srp[f].1.first().map(|a| angle_diff_deg(*a, az))).collect();
         let ss = score(&srp_errs, 10.0);
         println!(
             "RT60 0.5 s, az {az}, {dist} m ({kind}): dp-rtf {} speech frames, detected {:.1}%, mean abs err {:.2} deg, within 10 deg {:.1}% | srp-phat mean abs err {:.2} deg, within 10 deg {:.1}%",
@@ -274,7 +282,8 @@ fn moving_source_at_30_degrees_per_second_is_tracked() {
         (0..=100)
             .map(|i| {
                 let lag = i as f64 * 0.01;
-                let e: Vec<f64> = frames.iter().filter_map(|&f| est(f).map(|a| angle_diff_deg(a, traj(times[f] - lag)))).collect();
+                let e: Vec<f64> =
+                    frames.iter().filter_map(|&f| est(f).map(|a| angle_diff_deg(a, traj(times[f] - lag)))).collect();
                 (mean(&e), lag)
             })
             .min_by(|x, y| x.0.total_cmp(&y.0))
@@ -311,7 +320,11 @@ fn moving_source_at_30_degrees_per_second_is_tracked() {
     assert!(dp_err <= 3.0, "the peak does not follow the trajectory: {dp_err:.2} deg at best latency");
     // Reference constants: about 0.6 s latency (the recursive weights, not the features, which lag ~0.1 s).
     assert!(dp_lag <= 0.7, "latency {dp_lag:.2} s");
-    assert!((angle_diff_deg(last, first) - sweep).abs() <= 10.0, "swept {:.1} deg of {sweep:.1}", angle_diff_deg(last, first));
+    assert!(
+        (angle_diff_deg(last, first) - sweep).abs() <= 10.0,
+        "swept {:.1} deg of {sweep:.1}",
+        angle_diff_deg(last, first)
+    );
 }
 
 #[test]
@@ -386,7 +399,8 @@ fn turning_array_told_its_rotation_keeps_the_talker() {
     let times: Vec<f64> = blind.iter().map(|o| o.0).collect();
     let active = active_mask(&dry, &times, 0);
     // While turning (from 0.2 s after the turn starts to its end) and the talker talks.
-    let frames: Vec<usize> = (0..times.len()).filter(|&i| active[i] && times[i] >= turn_from + 0.2 && times[i] <= turn_from + 1.5).collect();
+    let frames: Vec<usize> =
+        (0..times.len()).filter(|&i| active[i] && times[i] >= turn_from + 0.2 && times[i] <= turn_from + 1.5).collect();
     let stats = |out: &[(f64, Option<f64>)]| {
         let e: Vec<f64> = frames.iter().filter_map(|&f| out[f].1.map(|a| angle_diff_deg(a, traj(times[f])))).collect();
         let within = e.iter().filter(|&&x| x <= 12.5).count() as f64 / frames.len() as f64;
@@ -406,6 +420,10 @@ fn turning_array_told_its_rotation_keeps_the_talker() {
     // for three quarters of a step (af_ssl::localizer::SHIFT_AT_STEPS). Measured told: 8.7 deg, 86 % within 12.5
     // deg on CMU ARCTIC speech, 11.2 deg and 64 % on the generated signal (shifting at half a step: 8.2 deg / 92 %
     // and 10.7 deg / 74 %).
-    assert!(told_within >= 0.55 && told_err <= 0.4 * blind_err, "told: {told_err:.1} deg, {:.0}% within 12.5 deg", 100.0 * told_within);
+    assert!(
+        told_within >= 0.55 && told_err <= 0.4 * blind_err,
+        "told: {told_err:.1} deg, {:.0}% within 12.5 deg",
+        100.0 * told_within
+    );
     assert!(blind_err >= 20.0 && blind_within <= 0.2, "not told, the peak should trail the turn: {blind_err:.1} deg");
 }

@@ -36,8 +36,11 @@ fn write_wav(path: &PathBuf, channels: &[Vec<f64>], rate: u32, bits: u16, float:
 
 #[test]
 fn formats_round_trip() {
-    let x: Vec<Vec<f64>> = (0..3).map(|c| (0..1000).map(|t| 0.5 * ((t * (c + 1)) as f64 * 0.01).sin()).collect()).collect();
-    for (bits, float, tol) in [(16, false, 1.0 / 32768.0), (24, false, 1.0 / 8_388_608.0), (32, false, 1e-9), (32, true, 1e-7)] {
+    let x: Vec<Vec<f64>> =
+        (0..3).map(|c| (0..1000).map(|t| 0.5 * ((t * (c + 1)) as f64 * 0.01).sin()).collect()).collect();
+    for (bits, float, tol) in
+        [(16, false, 1.0 / 32768.0), (24, false, 1.0 / 8_388_608.0), (32, false, 1e-9), (32, true, 1e-7)]
+    {
         let p = tmp(&format!("rt_{bits}_{float}.wav"));
         write_wav(&p, &x, 16000, bits, float);
         let a = Audio::read_wav(&p).unwrap();
@@ -84,7 +87,8 @@ fn resampling_keeps_the_band_and_removes_aliases() {
     let x: Vec<f64> = (0..n)
         .map(|t| {
             let t = t as f64 / fs;
-            0.5 * (2.0 * std::f64::consts::PI * 1000.0 * t).sin() + 0.3 * (2.0 * std::f64::consts::PI * 10000.0 * t).sin()
+            0.5 * (2.0 * std::f64::consts::PI * 1000.0 * t).sin()
+                + 0.3 * (2.0 * std::f64::consts::PI * 10000.0 * t).sin()
         })
         .collect();
     let a = Audio { sample_rate_hz: 48000, channels: vec![x] }.resampled(16000).unwrap();
@@ -131,7 +135,8 @@ fn a_48_khz_recording_is_localised_after_resampling() {
     loc.push_planar(&ch, |f| {
         if f.time_s > 0.9 {
             n += 1;
-            ok += f.peaks().first().is_some_and(|p| af_ssl::geometry::angle_diff_deg(p.azimuth_deg, 135.0) <= 5.0) as usize;
+            ok += f.peaks().first().is_some_and(|p| af_ssl::geometry::angle_diff_deg(p.azimuth_deg, 135.0) <= 5.0)
+                as usize;
         }
     })
     .unwrap();

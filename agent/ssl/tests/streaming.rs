@@ -98,7 +98,10 @@ fn bad_input_is_rejected() {
     assert!(matches!(loc.push_interleaved(&[0.0f32; 7], |_| {}), Err(SslError::RaggedInterleaved { .. })));
     let a = [0.0f64; 10];
     let b = [0.0f64; 9];
-    assert!(matches!(loc.push_planar(&[&a[..], &a[..]], |_| {}), Err(SslError::ChannelMismatch { expected: 3, got: 2 })));
+    assert!(matches!(
+        loc.push_planar(&[&a[..], &a[..]], |_| {}),
+        Err(SslError::ChannelMismatch { expected: 3, got: 2 })
+    ));
     assert!(matches!(loc.push_planar(&[&a[..], &a[..], &b[..]], |_| {}), Err(SslError::RaggedPlanar { .. })));
     let cfg = SslConfig { ctf_taps: 40, ..SslConfig::default() };
     assert!(Localizer::new(ArrayGeometry::centre_and_ring(6, 0.04, 90.0).unwrap(), cfg).is_err());
@@ -115,7 +118,8 @@ fn a_four_microphone_array_localises_too() {
     loc.push_planar(&ch, |f| {
         if f.time_s > 0.8 {
             n += 1;
-            ok += f.peaks().first().is_some_and(|p| af_ssl::geometry::angle_diff_deg(p.azimuth_deg, -110.0) <= 5.0) as usize;
+            ok += f.peaks().first().is_some_and(|p| af_ssl::geometry::angle_diff_deg(p.azimuth_deg, -110.0) <= 5.0)
+                as usize;
         }
     })
     .unwrap();

@@ -17,14 +17,7 @@ pub struct Pinhole {
 
 impl Pinhole {
     pub fn from_intrinsics(k: &CameraIntrinsics) -> Self {
-        Self {
-            width: k.width as usize,
-            height: k.height as usize,
-            fx: k.fx,
-            fy: k.fy,
-            cx: k.cx,
-            cy: k.cy,
-        }
+        Self { width: k.width as usize, height: k.height as usize, fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy }
     }
 
     /// Pixel of a camera-frame point; `None` behind (or on) the image plane.
@@ -42,7 +35,9 @@ impl Pinhole {
     /// Whether a pixel position lies inside the image, at least `border` pixels from its edges.
     #[inline]
     pub fn contains(&self, uv: &Vector2<f64>, border: f64) -> bool {
-        uv.x >= border && uv.y >= border && uv.x <= self.width as f64 - 1.0 - border
+        uv.x >= border
+            && uv.y >= border
+            && uv.x <= self.width as f64 - 1.0 - border
             && uv.y <= self.height as f64 - 1.0 - border
     }
 }

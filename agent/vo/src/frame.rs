@@ -69,7 +69,15 @@ impl Frame {
     /// Attaches depth to the features: the depth image's value at each keypoint's pixel, kept only inside
     /// `[depth_min, depth_max]` metres (the sensor's trustworthy range) and away from depth discontinuities.
     /// `scales[l]` is the size of a level-`l` pixel in full-resolution pixels.
-    pub fn new(index: usize, stamp: f64, features: Features, depth: &DepthImage, depth_min: f64, depth_max: f64, scales: &[f64]) -> Self {
+    pub fn new(
+        index: usize,
+        stamp: f64,
+        features: Features,
+        depth: &DepthImage,
+        depth_min: f64,
+        depth_max: f64,
+        scales: &[f64],
+    ) -> Self {
         let (w, h) = (depth.width as usize, depth.height as usize);
         let kd = features
             .keypoints
@@ -104,7 +112,14 @@ impl Frame {
     }
 
     /// A frame from features whose depths are already known (a keyframe seen again).
-    pub fn from_parts(index: usize, stamp: f64, features: Features, depth: Vec<f32>, width: usize, height: usize) -> Self {
+    pub fn from_parts(
+        index: usize,
+        stamp: f64,
+        features: Features,
+        depth: Vec<f32>,
+        width: usize,
+        height: usize,
+    ) -> Self {
         let grid = Grid::build(&features.keypoints, width, height);
         Self { index, stamp, keypoints: features.keypoints, descriptors: features.descriptors, depth, grid }
     }
@@ -191,7 +206,8 @@ mod tests {
 
     #[test]
     fn radius_search_finds_exactly_the_window() {
-        let kps: Vec<KeyPoint> = (0..400).map(|i| kp((i % 20) as f32 * 31.7 + 3.0, (i / 20) as f32 * 23.1 + 2.0, (i % 3) as u8)).collect();
+        let kps: Vec<KeyPoint> =
+            (0..400).map(|i| kp((i % 20) as f32 * 31.7 + 3.0, (i / 20) as f32 * 23.1 + 2.0, (i % 3) as u8)).collect();
         let n = kps.len();
         let feats = Features { keypoints: kps.clone(), descriptors: vec![[0u8; 32]; n] };
         let depth = DepthImage::from_vec(640, 480, vec![1.0; 640 * 480]).unwrap();

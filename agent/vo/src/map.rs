@@ -96,7 +96,15 @@ pub struct Map {
 
 impl Map {
     pub fn new(cfg: MapConfig) -> Self {
-        Self { cfg, points: Vec::new(), free: Vec::new(), keyframes: BTreeMap::new(), next_kf: 0, recent: Vec::new(), n_points: 0 }
+        Self {
+            cfg,
+            points: Vec::new(),
+            free: Vec::new(),
+            keyframes: BTreeMap::new(),
+            next_kf: 0,
+            recent: Vec::new(),
+            n_points: 0,
+        }
     }
 
     pub fn config(&self) -> &MapConfig {

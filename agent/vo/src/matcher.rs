@@ -145,12 +145,7 @@ pub fn match_exhaustive(query: &[Descriptor], train: &[Descriptor], max_dist: u3
             owner[ti] = (d, qi);
         }
     }
-    owner
-        .iter()
-        .enumerate()
-        .filter(|(_, o)| o.1 != usize::MAX)
-        .map(|(ti, o)| (o.1, ti))
-        .collect()
+    owner.iter().enumerate().filter(|(_, o)| o.1 != usize::MAX).map(|(ti, o)| (o.1, ti)).collect()
 }
 
 #[cfg(test)]
@@ -182,8 +177,24 @@ mod tests {
             KeyPoint { u: 300.0, v: 100.0, level: 0, angle: 10.0, response: 1.0 },
         ];
         let descs = vec![flip(desc(1), 30), flip(desc(1), 5), desc(1)];
-        let f = Frame::new(0, 0.0, Features { keypoints: kps, descriptors: descs }, &DepthImage::new(640, 480), 0.1, 10.0, &[1.0, 1.2]);
-        let p = Projected { id: 7, uv: Vector2::new(102.0, 100.0), radius: 8.0, min_level: 0, max_level: 1, desc: desc(1), angle: None };
+        let f = Frame::new(
+            0,
+            0.0,
+            Features { keypoints: kps, descriptors: descs },
+            &DepthImage::new(640, 480),
+            0.1,
+            10.0,
+            &[1.0, 1.2],
+        );
+        let p = Projected {
+            id: 7,
+            uv: Vector2::new(102.0, 100.0),
+            radius: 8.0,
+            min_level: 0,
+            max_level: 1,
+            desc: desc(1),
+            angle: None,
+        };
         let mut m = Matches::new(3);
         // The exact copy at u=300 is outside the window; keypoint 1 (5 bits off) wins over keypoint 0.
         assert_eq!(search_projected(&f, &[p], TH_HIGH, 1.0, false, &mut m), 1);

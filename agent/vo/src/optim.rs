@@ -61,7 +61,12 @@ impl PoseOptConfig {
 /// Residual (measured minus predicted) and its Jacobian with respect to a left perturbation of
 /// `T_cam_odom`, `None` when the point is behind the camera.
 #[inline]
-fn residual(cam: &Pinhole, bf: f64, t_cam_odom: &Isometry3<f64>, o: &Observation) -> Option<(Vector3<f64>, Matrix3x6<f64>, bool)> {
+fn residual(
+    cam: &Pinhole,
+    bf: f64,
+    t_cam_odom: &Isometry3<f64>,
+    o: &Observation,
+) -> Option<(Vector3<f64>, Matrix3x6<f64>, bool)> {
     let p = t_cam_odom * nalgebra::Point3::from(o.p_odom);
     if p.z <= 1e-6 {
         return None;
@@ -73,11 +78,8 @@ fn residual(cam: &Pinhole, bf: f64, t_cam_odom: &Isometry3<f64>, o: &Observation
     let stereo = o.depth > 0.0;
     let mut e = Vector3::new(o.uv.x - u, o.uv.y - v, 0.0);
     // d(pred)/d(p_cam)
-    let mut jp = Matrix3::new(
-        cam.fx * iz, 0.0, -cam.fx * p.x * iz2,
-        0.0, cam.fy * iz, -cam.fy * p.y * iz2,
-        0.0, 0.0, 0.0,
-    );
+    let mut jp =
+        Matrix3::new(cam.fx * iz, 0.0, -cam.fx * p.x * iz2, 0.0, cam.fy * iz, -cam.fy * p.y * iz2, 0.0, 0.0, 0.0);
     if stereo {
         // Disparity-like residual bf / z: independent of the image residuals, with a constant sigma under
         // the quadratic depth noise model.
@@ -252,7 +254,10 @@ mod tests {
                 o.uv += Vector2::new(40.0 + (h >> 20 & 0x3f) as f64, -30.0);
             }
         }
-        let mut est = Isometry3::from_parts(Translation3::new(0.25, -0.05, 0.45), UnitQuaternion::from_euler_angles(0.08, -0.17, 0.07));
+        let mut est = Isometry3::from_parts(
+            Translation3::new(0.25, -0.05, 0.45),
+            UnitQuaternion::from_euler_angles(0.08, -0.17, 0.07),
+        );
         let mut outlier = vec![false; obs.len()];
         let n = optimise_pose(&cam(), &PoseOptConfig::new(&cam(), 0.08), &mut est, &obs, &mut outlier);
         let err = est.inverse() * truth;
@@ -269,12 +274,16 @@ mod tests {
 
     #[test]
     fn monocular_only_observations_also_converge() {
-        let truth = Isometry3::from_parts(Translation3::new(-0.2, 0.1, 0.3), UnitQuaternion::from_euler_angles(0.0, 0.15, 0.0));
+        let truth =
+            Isometry3::from_parts(Translation3::new(-0.2, 0.1, 0.3), UnitQuaternion::from_euler_angles(0.0, 0.15, 0.0));
         let mut obs = scene(&truth, 200, 2);
         for o in obs.iter_mut() {
             o.depth = 0.0;
         }
-        let mut est = Isometry3::from_parts(Translation3::new(-0.15, 0.05, 0.25), UnitQuaternion::from_euler_angles(0.0, 0.1, 0.0));
+        let mut est = Isometry3::from_parts(
+            Translation3::new(-0.15, 0.05, 0.25),
+            UnitQuaternion::from_euler_angles(0.0, 0.1, 0.0),
+        );
         let mut outlier = vec![false; obs.len()];
         let n = optimise_pose(&cam(), &PoseOptConfig::new(&cam(), 0.08), &mut est, &obs, &mut outlier);
         assert_eq!(n, obs.len());

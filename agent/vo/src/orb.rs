@@ -22,7 +22,6 @@ use crate::VoError;
 
 pub use af_common::descriptor::{Descriptor, hamming};
 
-
 /// Feature extraction settings (the `[orb]` table of the VO configuration).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -138,7 +137,17 @@ impl OrbExtractor {
             ratio.push((width as f64 / w as f64, height as f64 / h as f64));
         }
         // One level at a time: the pyramid is ours, ORB only computes descriptors of given keypoints.
-        let orb = ORB::create(cfg.n_features as i32, cfg.scale_factor as f32, 1, EDGE, 0, 2, ORB_ScoreType::FAST_SCORE, 31, cfg.fast_threshold)?;
+        let orb = ORB::create(
+            cfg.n_features as i32,
+            cfg.scale_factor as f32,
+            1,
+            EDGE,
+            0,
+            2,
+            ORB_ScoreType::FAST_SCORE,
+            31,
+            cfg.fast_threshold,
+        )?;
         let mut umax = [0i32; (HALF_PATCH + 1) as usize];
         let r2 = (HALF_PATCH * HALF_PATCH) as f64;
         for (v, m) in umax.iter_mut().enumerate() {
@@ -313,7 +322,11 @@ impl OrbExtractor {
         }
         let bytes = desc.data_bytes()?;
         if desc.cols() != 32 || bytes.len() != n * 32 {
-            return Err(VoError::Config(format!("ORB returned {}x{} descriptors for {n} keypoints", desc.rows(), desc.cols())));
+            return Err(VoError::Config(format!(
+                "ORB returned {}x{} descriptors for {n} keypoints",
+                desc.rows(),
+                desc.cols()
+            )));
         }
         let (rx, ry) = self.ratio[level];
         for (i, kp) in kps.iter().enumerate() {
@@ -351,7 +364,8 @@ pub struct PlainOrb {
 impl PlainOrb {
     pub fn new(n_features: usize, width: usize, height: usize) -> Result<Self, VoError> {
         let orb = ORB::create(n_features as i32, 1.2, 8, 31, 0, 2, ORB_ScoreType::HARRIS_SCORE, 31, 20)?;
-        let image = Mat::new_rows_cols_with_default(height as i32, width as i32, core::CV_8UC1, core::Scalar::all(0.0))?;
+        let image =
+            Mat::new_rows_cols_with_default(height as i32, width as i32, core::CV_8UC1, core::Scalar::all(0.0))?;
         Ok(Self { orb, image })
     }
 
@@ -359,7 +373,11 @@ impl PlainOrb {
     pub fn detect_and_compute(&mut self, gray: &[u8]) -> Result<usize, VoError> {
         let buf = self.image.data_bytes_mut()?;
         if buf.len() != gray.len() {
-            return Err(VoError::BufferSize { got: gray.len(), w: self.image.cols() as usize, h: self.image.rows() as usize });
+            return Err(VoError::BufferSize {
+                got: gray.len(),
+                w: self.image.cols() as usize,
+                h: self.image.rows() as usize,
+            });
         }
         buf.copy_from_slice(gray);
         let mut kps: Vector<KeyPoint_> = Vector::new();
@@ -416,7 +434,6 @@ mod tests {
         img
     }
 
-
     #[test]
     fn features_fill_quota_and_spread_over_image_and_levels() {
         let (w, h) = (640, 480);
@@ -454,7 +471,10 @@ mod tests {
         assert!(f.keypoints.len() > 900, "{}", f.keypoints.len());
         for k in &f.keypoints {
             let u = k.u.round() as usize;
-            assert!(!(200..400).contains(&u) || mask[(k.v.round() as usize).min(h - 1) * w + u.min(w - 1)] == 0, "{k:?}");
+            assert!(
+                !(200..400).contains(&u) || mask[(k.v.round() as usize).min(h - 1) * w + u.min(w - 1)] == 0,
+                "{k:?}"
+            );
         }
     }
 

@@ -102,7 +102,8 @@ mod tests {
     #[test]
     fn recovers_pose_despite_outliers() {
         let cam = Pinhole { width: 640, height: 480, fx: 500.0, fy: 500.0, cx: 320.0, cy: 240.0 };
-        let truth = Isometry3::from_parts(Translation3::new(0.4, -0.2, 1.5), UnitQuaternion::from_euler_angles(0.2, -0.3, 0.1));
+        let truth =
+            Isometry3::from_parts(Translation3::new(0.4, -0.2, 1.5), UnitQuaternion::from_euler_angles(0.2, -0.3, 0.1));
         let mut pts = Vec::new();
         let mut uvs = Vec::new();
         let mut i = 0;

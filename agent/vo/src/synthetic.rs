@@ -125,7 +125,12 @@ impl Scene {
 /// Smooth noise keeps corners stable from frame to frame (blocky textures alias and flicker).
 fn texture(seed: u64, s: f64, r: f64) -> u8 {
     // (cell size m, cos and sin of the lattice rotation (0, 0.7, 1.9 and 2.6 rad), weight).
-    const OCTAVES: [(f64, f64, f64, f64); 4] = [(0.06, 1.0, 0.0, 0.3), (0.15, 0.7648421872844885, 0.644217687237691, 0.3), (0.35, -0.32328956686350335, 0.9463000876874145, 0.25), (0.8, -0.8568887533689473, 0.5155013718214642, 0.15)];
+    const OCTAVES: [(f64, f64, f64, f64); 4] = [
+        (0.06, 1.0, 0.0, 0.3),
+        (0.15, 0.7648421872844885, 0.644217687237691, 0.3),
+        (0.35, -0.32328956686350335, 0.9463000876874145, 0.25),
+        (0.8, -0.8568887533689473, 0.5155013718214642, 0.15),
+    ];
     let mut v = 0.0;
     for (k, &(cell, cs, sn, weight)) in OCTAVES.iter().enumerate() {
         let x = (cs * s - sn * r) / cell;
@@ -155,7 +160,8 @@ pub fn room_path(n: usize) -> Vec<Isometry3<f64>> {
             let yaw = 0.5 * (0.4 * t).sin() + 0.25 * t;
             let pitch = 0.08 * (0.9 * t).sin();
             let roll = 0.05 * (0.7 * t).cos();
-            let rot = UnitQuaternion::from_euler_angles(0.0, yaw, 0.0) * UnitQuaternion::from_euler_angles(pitch, 0.0, roll);
+            let rot =
+                UnitQuaternion::from_euler_angles(0.0, yaw, 0.0) * UnitQuaternion::from_euler_angles(pitch, 0.0, roll);
             Isometry3::from_parts(Translation3::from(pos), rot)
         })
         .collect()

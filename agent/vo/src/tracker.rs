@@ -271,10 +271,22 @@ impl Tracker {
 
     /// Extracts features (outside `mask`, non-zero = forbidden) and tracks one frame. `gray` is the 8-bit
     /// grey image, row-major; `depth` is registered to it (already invalidated inside the mask by the caller).
-    pub fn track(&mut self, index: usize, stamp: f64, gray: &[u8], depth: &DepthImage, mask: Option<&[u8]>) -> Result<FrameResult, VoError> {
+    pub fn track(
+        &mut self,
+        index: usize,
+        stamp: f64,
+        gray: &[u8],
+        depth: &DepthImage,
+        mask: Option<&[u8]>,
+    ) -> Result<FrameResult, VoError> {
         let (w, h) = (self.cam.width, self.cam.height);
         if depth.width as usize != w || depth.height as usize != h {
-            return Err(VoError::ImageSize { got_w: depth.width as usize, got_h: depth.height as usize, want_w: w, want_h: h });
+            return Err(VoError::ImageSize {
+                got_w: depth.width as usize,
+                got_h: depth.height as usize,
+                want_w: w,
+                want_h: h,
+            });
         }
         let features = self.extractor.extract(gray, mask)?;
         let frame = Frame::new(index, stamp, features, depth, self.depth_min, self.depth_max, &self.scales);
@@ -310,8 +322,8 @@ impl Tracker {
                 .or_else(|| self.track_reference(&frame).map(|(t, m)| (t, m, TrackState::TrackedPnp)))
         };
         let tracked = attempt.and_then(|(t, m, state)| {
-            let recently_relocalised = state == TrackState::Relocalised
-                || self.last_reloc_frame.is_some_and(|r| frame.index < r + 30);
+            let recently_relocalised =
+                state == TrackState::Relocalised || self.last_reloc_frame.is_some_and(|r| frame.index < r + 30);
             let need = if recently_relocalised { self.cfg.min_reloc_inliers } else { self.cfg.min_inliers };
             let (t, m, n) = self.track_local_map(&frame, t, m, recently_relocalised);
             (n >= need).then_some((t, m, n, state))
@@ -329,7 +341,11 @@ impl Tracker {
                     v
                 });
                 self.t_odom_cam_last = t_odom_cam;
-                let kf = if self.need_keyframe(&frame, &matches, n) { Some(self.create_keyframe(&frame, &t_cam_odom, &matches)) } else { None };
+                let kf = if self.need_keyframe(&frame, &matches, n) {
+                    Some(self.create_keyframe(&frame, &t_cam_odom, &matches))
+                } else {
+                    None
+                };
                 // After a keyframe the next frame is matched against its new points too.
                 let matches = match kf {
                     Some(kf) => self.keyframe_matches(kf),
@@ -508,7 +524,10 @@ impl Tracker {
         if pts.len() != pairs.len() {
             return None;
         }
-        let uvs: Vec<Vector2<f64>> = pairs.iter().map(|&(q, _)| Vector2::new(frame.keypoints[q].u as f64, frame.keypoints[q].v as f64)).collect();
+        let uvs: Vec<Vector2<f64>> = pairs
+            .iter()
+            .map(|&(q, _)| Vector2::new(frame.keypoints[q].u as f64, frame.keypoints[q].v as f64))
+            .collect();
         let (mut t, inliers) = pnp_ransac(&self.cam, &pts, &uvs, &PnpConfig::default()).ok().flatten()?;
         let mut matches = Matches::new(frame.len());
         for &j in &inliers {
@@ -564,7 +583,13 @@ impl Tracker {
     }
 
     /// Projects the local map into the frame, matches, and optimises. Returns pose, matches, inliers.
-    fn track_local_map(&mut self, frame: &Frame, mut t: Isometry3<f64>, mut matches: Matches, wide: bool) -> (Isometry3<f64>, Matches, usize) {
+    fn track_local_map(
+        &mut self,
+        frame: &Frame,
+        mut t: Isometry3<f64>,
+        mut matches: Matches,
+        wide: bool,
+    ) -> (Isometry3<f64>, Matches, usize) {
         for id in matches.point.iter().flatten() {
             if let Some(p) = self.map.point_mut(*id) {
                 p.last_matched = frame.index;
@@ -689,7 +714,14 @@ impl Tracker {
         self.reference_kf = Some(kf);
         self.last_kf_frame = frame.index;
         let n_points = self.map.keyframe(kf).map(|k| k.n_points()).unwrap_or(0);
-        self.keyframes.push(KeyframeRecord { epoch: self.epoch, id: kf, frame_index: frame.index, stamp: frame.stamp, t_odom_cam, n_points });
+        self.keyframes.push(KeyframeRecord {
+            epoch: self.epoch,
+            id: kf,
+            frame_index: frame.index,
+            stamp: frame.stamp,
+            t_odom_cam,
+            n_points,
+        });
         kf
     }
 
@@ -701,7 +733,8 @@ impl Tracker {
         let t_cam_odom = k.t_odom_cam.inverse();
         let centre = k.t_odom_cam.translation.vector;
         let features = crate::orb::Features { keypoints: k.keypoints.clone(), descriptors: k.descriptors.clone() };
-        let view = Frame::from_parts(k.frame_index, k.stamp, features, k.depth.clone(), self.cam.width, self.cam.height);
+        let view =
+            Frame::from_parts(k.frame_index, k.stamp, features, k.depth.clone(), self.cam.width, self.cam.height);
         let own: std::collections::HashSet<PointId> = k.points.iter().flatten().copied().collect();
         let mut neighbours = Vec::new();
         {

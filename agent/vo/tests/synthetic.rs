@@ -27,7 +27,12 @@ fn tracks_a_rendered_room_to_millimetres() {
     }
     assert_eq!(lost, 0);
     let e = ate(&gt, &est, &EvalOptions::default()).unwrap();
-    eprintln!("synthetic room: ATE rmse {:.4} m max {:.4} m, {} keyframes", e.stats.rmse, e.stats.max, tracker.keyframes().len());
+    eprintln!(
+        "synthetic room: ATE rmse {:.4} m max {:.4} m, {} keyframes",
+        e.stats.rmse,
+        e.stats.max,
+        tracker.keyframes().len()
+    );
     assert!(e.stats.rmse < 0.01, "ATE rmse {}", e.stats.rmse);
     assert!(tracker.keyframes().len() >= 3);
     assert!(matches!(TrackState::Tracked, s if s.is_tracked()));

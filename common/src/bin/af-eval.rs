@@ -15,11 +15,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser)]
-#[command(
-    name = "af-eval",
-    version,
-    about = "Trajectory error metrics (ATE, RPE) as evo defines them"
-)]
+#[command(name = "af-eval", version, about = "Trajectory error metrics (ATE, RPE) as evo defines them")]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -66,11 +62,7 @@ struct Common {
 
 impl Common {
     fn options(&self) -> EvalOptions {
-        EvalOptions {
-            align: self.align,
-            max_diff: self.max_dt,
-            offset: self.offset,
-        }
+        EvalOptions { align: self.align, max_diff: self.max_dt, offset: self.offset }
     }
 
     fn load(&self) -> Result<(tum::Trajectory, tum::Trajectory)> {
@@ -115,18 +107,10 @@ fn run(cli: Cli) -> Result<String> {
             let eval = metrics::ate(&gt, &est, &common.options()).context("computing ATE")?;
             Ok(report("ate", &common, &eval, None))
         }
-        Command::Rpe {
-            common,
-            delta,
-            all_pairs,
-        } => {
+        Command::Rpe { common, delta, all_pairs } => {
             let (gt, est) = common.load()?;
             let delta_frames = usize::try_from(delta).context("--delta is too large")?;
-            let opts = RpeOptions {
-                eval: common.options(),
-                delta: delta_frames,
-                all_pairs,
-            };
+            let opts = RpeOptions { eval: common.options(), delta: delta_frames, all_pairs };
             let eval = metrics::rpe(&gt, &est, &opts).context("computing RPE")?;
             Ok(report("rpe", &common, &eval, Some(delta)))
         }

@@ -11,9 +11,7 @@ use nalgebra::{Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion};
 
 use super::text::{parse_matrix, read_text};
 use super::{DatasetError, FrameInfo, image_io};
-use crate::config::{
-    Calibration, CameraIntrinsics, DepthConfig, Footprint, PoseConfig, RobotConfig, is_valid_id,
-};
+use crate::config::{Calibration, CameraIntrinsics, DepthConfig, Footprint, PoseConfig, RobotConfig, is_valid_id};
 
 /// Frame rate of the 7-Scenes Kinect recordings.
 pub const FPS: f64 = 30.0;
@@ -23,9 +21,7 @@ pub(crate) const INTRINSICS: &str = "camera-intrinsics.txt";
 /// Frame index parsed from a colour image's name, `frame-NNNNNN.color.jpg` (or `.png`).
 fn color_index(name: &str) -> Option<usize> {
     let rest = name.strip_prefix("frame-")?;
-    let digits = rest
-        .strip_suffix(".color.jpg")
-        .or_else(|| rest.strip_suffix(".color.png"))?;
+    let digits = rest.strip_suffix(".color.jpg").or_else(|| rest.strip_suffix(".color.png"))?;
     if digits.is_empty() || !digits.bytes().all(|b| b.is_ascii_digit()) {
         return None;
     }
@@ -34,10 +30,7 @@ fn color_index(name: &str) -> Option<usize> {
 
 /// Colour images of the folder, sorted by frame index.
 fn color_frames(dir: &Path) -> Result<Vec<(usize, PathBuf)>, DatasetError> {
-    let io = |source| DatasetError::Io {
-        path: dir.to_path_buf(),
-        source,
-    };
+    let io = |source| DatasetError::Io { path: dir.to_path_buf(), source };
     let mut frames = Vec::new();
     for entry in std::fs::read_dir(dir).map_err(io)? {
         let entry = entry.map_err(io)?;
@@ -63,10 +56,7 @@ pub(crate) fn detect(dir: &Path) -> bool {
 /// Reads the 3x3 intrinsic matrix; skew must be zero (a pinhole camera as the rest of the system assumes).
 fn read_intrinsics(path: &Path) -> Result<(f64, f64, f64, f64), DatasetError> {
     let k = parse_matrix::<3, 3>(&read_text(path)?, path)?;
-    let bad = |reason: &str| DatasetError::Invalid {
-        path: path.to_path_buf(),
-        reason: reason.to_string(),
-    };
+    let bad = |reason: &str| DatasetError::Invalid { path: path.to_path_buf(), reason: reason.to_string() };
     if k[0][1].abs() > 1e-9 || k[1][0].abs() > 1e-9 || k[2] != [0.0, 0.0, 1.0] {
         return Err(bad("not a pinhole matrix [fx 0 cx; 0 fy cy; 0 0 1]"));
     }
@@ -80,10 +70,7 @@ fn read_intrinsics(path: &Path) -> Result<(f64, f64, f64, f64), DatasetError> {
 /// nearest rotation so that products of many poses stay rigid.
 pub(crate) fn read_pose(path: &Path) -> Result<Isometry3<f64>, DatasetError> {
     let m = parse_matrix::<4, 4>(&read_text(path)?, path)?;
-    let bad = |reason: String| DatasetError::Invalid {
-        path: path.to_path_buf(),
-        reason,
-    };
+    let bad = |reason: String| DatasetError::Invalid { path: path.to_path_buf(), reason };
     if (0..4).any(|c| (m[3][c] - if c == 3 { 1.0 } else { 0.0 }).abs() > 1e-6) {
         return Err(bad(format!("last row must be 0 0 0 1, found {:?}", m[3])));
     }
@@ -92,15 +79,10 @@ pub(crate) fn read_pose(path: &Path) -> Result<Isometry3<f64>, DatasetError> {
     // 7-Scenes' KinectFusion poses were accumulated in float32 and stray up to 2.4e-4 from orthonormal
     // (redkitchen frames 0-499); 1e-3 admits that and still rejects anything that is not a rotation.
     if ortho > 1e-3 || r.determinant() < 0.0 {
-        return Err(bad(format!(
-            "rotation block is not a rotation (|R^T R - I| = {ortho:.2e})"
-        )));
+        return Err(bad(format!("rotation block is not a rotation (|R^T R - I| = {ortho:.2e})")));
     }
     let rot = Rotation3::from_matrix_eps(&r, 1e-12, 100, Rotation3::identity());
-    Ok(Isometry3::from_parts(
-        Translation3::new(m[0][3], m[1][3], m[2][3]),
-        UnitQuaternion::from_rotation_matrix(&rot),
-    ))
+    Ok(Isometry3::from_parts(Translation3::new(m[0][3], m[1][3], m[2][3]), UnitQuaternion::from_rotation_matrix(&rot)))
 }
 
 /// Robot id from the folder name, mapped into the id alphabet (key expressions reject other characters).
@@ -112,20 +94,10 @@ fn robot_id(dir: &Path) -> String {
         .unwrap_or_default();
     let id: String = name
         .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
-                c
-            } else {
-                '_'
-            }
-        })
+        .map(|c| if c.is_ascii_alphanumeric() || c == '_' || c == '-' { c } else { '_' })
         .take(32)
         .collect();
-    if is_valid_id(&id) {
-        id
-    } else {
-        "7scenes".to_string()
-    }
+    if is_valid_id(&id) { id } else { "7scenes".to_string() }
 }
 
 /// The calibration a 7-Scenes folder implies: its intrinsics, millimetre depth, no microphones, and a hand-held
@@ -133,38 +105,19 @@ fn robot_id(dir: &Path) -> String {
 /// z up).
 fn calibration(dir: &Path, size: (u32, u32), k: (f64, f64, f64, f64)) -> Calibration {
     // cam (x right, y down, z forward) -> base (x forward, y left, z up): base x = cam z, y = -cam x, z = -cam y.
-    let r_base_cam = Rotation3::from_matrix_unchecked(Matrix3::new(
-        0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0,
-    ));
-    let t_base_cam = Isometry3::from_parts(
-        Translation3::identity(),
-        UnitQuaternion::from_rotation_matrix(&r_base_cam),
-    );
+    let r_base_cam = Rotation3::from_matrix_unchecked(Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0));
+    let t_base_cam = Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_rotation_matrix(&r_base_cam));
     Calibration {
         robot: RobotConfig {
             id: robot_id(dir),
             kind: "handheld".to_string(),
-            footprint: Footprint {
-                size: [0.07, 0.28, 0.07],
-                center: Some([0.0, 0.0, 0.0]),
-            },
+            footprint: Footprint { size: [0.07, 0.28, 0.07], center: Some([0.0, 0.0, 0.0]) },
             t_base_cam: PoseConfig::from_isometry(&t_base_cam),
         },
-        camera: CameraIntrinsics {
-            width: size.0,
-            height: size.1,
-            fx: k.0,
-            fy: k.1,
-            cx: k.2,
-            cy: k.3,
-        },
+        camera: CameraIntrinsics { width: size.0, height: size.1, fx: k.0, fy: k.1, cx: k.2, cy: k.3 },
         // Kinect v1 depth: reliable from about 0.4 m; 7-Scenes stores millimetres, so 65.5 m is the encoding
         // limit, and nothing past ~8 m is real.
-        depth: DepthConfig {
-            scale: 1000.0,
-            min: 0.4,
-            max: 8.0,
-        },
+        depth: DepthConfig { scale: 1000.0, min: 0.4, max: 8.0 },
         microphones: None,
         t_cam_mic: None,
     }
@@ -178,10 +131,7 @@ pub(crate) struct Opened {
 pub(crate) fn open(dir: &Path) -> Result<Opened, DatasetError> {
     let colors = color_frames(dir)?;
     let Some((_, first)) = colors.first() else {
-        return Err(DatasetError::Layout {
-            dir: dir.to_path_buf(),
-            reason: "no frame-NNNNNN.color.jpg files".into(),
-        });
+        return Err(DatasetError::Layout { dir: dir.to_path_buf(), reason: "no frame-NNNNNN.color.jpg files".into() });
     };
     let size = image_io::image_size(first)?;
     let k = read_intrinsics(&dir.join(INTRINSICS))?;
@@ -211,10 +161,7 @@ pub(crate) fn open(dir: &Path) -> Result<Opened, DatasetError> {
             t_world_cam: Some(pose),
         });
     }
-    Ok(Opened {
-        calibration: calibration(dir, size, k),
-        frames,
-    })
+    Ok(Opened { calibration: calibration(dir, size, k), frames })
 }
 
 #[cfg(test)]
@@ -233,20 +180,10 @@ mod tests {
 
     #[test]
     fn synthesised_base_frame_has_the_documented_axes() {
-        let c = calibration(
-            Path::new("/nonexistent/x"),
-            (640, 480),
-            (585.0, 585.0, 320.0, 240.0),
-        );
+        let c = calibration(Path::new("/nonexistent/x"), (640, 480), (585.0, 585.0, 320.0, 240.0));
         let t = c.robot.t_base_cam.to_isometry();
-        assert!(
-            (t.rotation * Vector3::z() - Vector3::x()).norm() < 1e-12,
-            "cam forward is base x"
-        );
-        assert!(
-            (t.rotation * Vector3::y() + Vector3::z()).norm() < 1e-12,
-            "cam down is base -z"
-        );
+        assert!((t.rotation * Vector3::z() - Vector3::x()).norm() < 1e-12, "cam forward is base x");
+        assert!((t.rotation * Vector3::y() + Vector3::z()).norm() < 1e-12, "cam down is base -z");
         use crate::config::Validate;
         c.validate().unwrap();
     }

@@ -9,24 +9,18 @@ use nalgebra::Isometry3;
 
 use super::text::{SOURCES_HEADER, format_stamp};
 use super::{
-    AUDIO_FILE, AUDIO_START_FILE, CALIBRATION_FILE, DEPTH_LIST, DatasetError, DepthImage,
-    FLEET_FILE, GROUND_TRUTH_FILE, MASK_LIST, RGB_LIST, SOURCES_FILE, SourceRow, image_io,
+    AUDIO_FILE, AUDIO_START_FILE, CALIBRATION_FILE, DEPTH_LIST, DatasetError, DepthImage, FLEET_FILE,
+    GROUND_TRUTH_FILE, MASK_LIST, RGB_LIST, SOURCES_FILE, SourceRow, image_io,
 };
 use crate::config::{Calibration, ConfigError, FleetConfig, Validate};
 use crate::tum::{self, Trajectory};
 
 fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> DatasetError + '_ {
-    move |source| DatasetError::Io {
-        path: path.to_path_buf(),
-        source,
-    }
+    move |source| DatasetError::Io { path: path.to_path_buf(), source }
 }
 
 fn invalid(path: &Path, reason: impl Into<String>) -> DatasetError {
-    DatasetError::Invalid {
-        path: path.to_path_buf(),
-        reason: reason.into(),
-    }
+    DatasetError::Invalid { path: path.to_path_buf(), reason: reason.into() }
 }
 
 /// An open text file being appended to, remembering its path for error messages.
@@ -38,10 +32,7 @@ struct TextOut {
 impl TextOut {
     fn create(path: PathBuf, header: &str) -> Result<Self, DatasetError> {
         let f = File::create(&path).map_err(io_err(&path))?;
-        let mut out = Self {
-            path,
-            w: BufWriter::new(f),
-        };
+        let mut out = Self { path, w: BufWriter::new(f) };
         out.line(header)?;
         Ok(out)
     }
@@ -56,29 +47,15 @@ impl TextOut {
 }
 
 /// Serialises a validated config with a comment header.
-fn write_toml<T: serde::Serialize + Validate>(
-    path: &Path,
-    value: &T,
-    header: &str,
-) -> Result<(), DatasetError> {
-    value
-        .validate()
-        .map_err(|(key, reason)| ConfigError::Invalid {
-            path: path.to_path_buf(),
-            key,
-            reason,
-        })?;
-    let body =
-        toml::to_string(value).map_err(|e| invalid(path, format!("cannot serialise: {e}")))?;
+fn write_toml<T: serde::Serialize + Validate>(path: &Path, value: &T, header: &str) -> Result<(), DatasetError> {
+    value.validate().map_err(|(key, reason)| ConfigError::Invalid { path: path.to_path_buf(), key, reason })?;
+    let body = toml::to_string(value).map_err(|e| invalid(path, format!("cannot serialise: {e}")))?;
     std::fs::write(path, format!("{header}\n{body}")).map_err(io_err(path))
 }
 
 /// Writes `fleet.toml` into the fleet root `root` (created if needed) and returns its path. Robot `folder`s
 /// are relative to `root`.
-pub fn write_fleet_config(
-    root: impl AsRef<Path>,
-    fleet: &FleetConfig,
-) -> Result<PathBuf, DatasetError> {
+pub fn write_fleet_config(root: impl AsRef<Path>, fleet: &FleetConfig) -> Result<PathBuf, DatasetError> {
     let root = root.as_ref();
     std::fs::create_dir_all(root).map_err(io_err(root))?;
     let path = root.join(FLEET_FILE);
@@ -116,10 +93,7 @@ impl DatasetWriter {
         let dir = dir.as_ref().to_path_buf();
         for name in [CALIBRATION_FILE, RGB_LIST, DEPTH_LIST] {
             if dir.join(name).exists() {
-                return Err(invalid(
-                    &dir.join(name),
-                    "already exists: refusing to mix two datasets in one folder",
-                ));
+                return Err(invalid(&dir.join(name), "already exists: refusing to mix two datasets in one folder"));
             }
         }
         for sub in ["rgb", "depth"] {
@@ -133,16 +107,10 @@ impl DatasetWriter {
         )?;
         let id = &calibration.robot.id;
         Ok(Self {
-            rgb_list: TextOut::create(
-                dir.join(RGB_LIST),
-                &format!("# colour images of {id}\n# timestamp filename"),
-            )?,
+            rgb_list: TextOut::create(dir.join(RGB_LIST), &format!("# colour images of {id}\n# timestamp filename"))?,
             depth_list: TextOut::create(
                 dir.join(DEPTH_LIST),
-                &format!(
-                    "# depth images of {id} (16-bit, metres * {})\n# timestamp filename",
-                    calibration.depth.scale
-                ),
+                &format!("# depth images of {id} (16-bit, metres * {})\n# timestamp filename", calibration.depth.scale),
             )?,
             dir,
             calibration: calibration.clone(),
@@ -174,23 +142,14 @@ impl DatasetWriter {
     fn check_size(&self, what: &str, w: u32, h: u32) -> Result<(), DatasetError> {
         let c = &self.calibration.camera;
         if (w, h) != (c.width, c.height) {
-            return Err(invalid(
-                &self.dir,
-                format!(
-                    "{what} is {w}x{h}, calibration says {}x{}",
-                    c.width, c.height
-                ),
-            ));
+            return Err(invalid(&self.dir, format!("{what} is {w}x{h}, calibration says {}x{}", c.width, c.height)));
         }
         Ok(())
     }
 
     fn check_stamp(&self, what: &str, t: f64, last: Option<f64>) -> Result<(), DatasetError> {
         if !t.is_finite() || last.is_some_and(|l| t <= l) {
-            return Err(invalid(
-                &self.dir,
-                format!("{what} timestamp {t} must be finite and after {last:?}"),
-            ));
+            return Err(invalid(&self.dir, format!("{what} timestamp {t} must be finite and after {last:?}")));
         }
         Ok(())
     }
@@ -209,22 +168,14 @@ impl DatasetWriter {
         self.check_size("colour image", rgb.width(), rgb.height())?;
         self.check_size("depth image", depth.width, depth.height)?;
         if depth.data.len() != depth.width as usize * depth.height as usize {
-            return Err(invalid(
-                &self.dir,
-                "depth image data length is not width * height",
-            ));
+            return Err(invalid(&self.dir, "depth image data length is not width * height"));
         }
         let n = self.frames;
         let name = format!("{n:06}.png");
         image_io::save_png(rgb, &self.dir.join("rgb").join(&name))?;
-        image_io::save_png(
-            &depth.to_raw(self.calibration.depth.scale),
-            &self.dir.join("depth").join(&name),
-        )?;
+        image_io::save_png(&depth.to_raw(self.calibration.depth.scale), &self.dir.join("depth").join(&name))?;
         if let Some(p) = t_world_cam {
-            self.ground_truth
-                .push(stamp, *p)
-                .map_err(|e| invalid(&self.dir.join(GROUND_TRUTH_FILE), e.to_string()))?;
+            self.ground_truth.push(stamp, *p).map_err(|e| invalid(&self.dir.join(GROUND_TRUTH_FILE), e.to_string()))?;
         }
         let s = format_stamp(stamp);
         self.rgb_list.line(&format!("{s} rgb/{name}"))?;
@@ -262,34 +213,17 @@ impl DatasetWriter {
         let path = self.dir.join(SOURCES_FILE);
         for r in rows {
             if !r.time.is_finite() || self.last_source.is_some_and(|l| r.time < l) {
-                return Err(invalid(
-                    &path,
-                    format!("row time {} goes back or is not finite", r.time),
-                ));
+                return Err(invalid(&path, format!("row time {} goes back or is not finite", r.time)));
             }
-            let name_ok = !r.source.is_empty()
-                && r.source.trim() == r.source
-                && !r.source.contains([',', '\n', '\r']);
+            let name_ok = !r.source.is_empty() && r.source.trim() == r.source && !r.source.contains([',', '\n', '\r']);
             if !name_ok {
-                return Err(invalid(
-                    &path,
-                    format!(
-                        "source name {:?} must be non-empty, without commas",
-                        r.source
-                    ),
-                ));
+                return Err(invalid(&path, format!("source name {:?} must be non-empty, without commas", r.source)));
             }
             if !(r.azimuth_deg > -180.0 && r.azimuth_deg <= 180.0) {
-                return Err(invalid(
-                    &path,
-                    format!("azimuth {} outside (-180, 180]", r.azimuth_deg),
-                ));
+                return Err(invalid(&path, format!("azimuth {} outside (-180, 180]", r.azimuth_deg)));
             }
             if !(r.distance_m.is_finite() && r.distance_m > 0.0) {
-                return Err(invalid(
-                    &path,
-                    format!("distance {} must be positive", r.distance_m),
-                ));
+                return Err(invalid(&path, format!("distance {} must be positive", r.distance_m)));
             }
             if self.sources.is_none() {
                 self.sources = Some(TextOut::create(path.clone(), SOURCES_HEADER)?);
@@ -319,10 +253,7 @@ impl DatasetWriter {
             return Err(invalid(&path, "audio already written"));
         }
         let Some(mics) = &self.calibration.microphones else {
-            return Err(invalid(
-                &path,
-                format!("{CALIBRATION_FILE} has no [microphones]"),
-            ));
+            return Err(invalid(&path, format!("{CALIBRATION_FILE} has no [microphones]")));
         };
         if !start.is_finite() {
             return Err(invalid(&path, format!("start time {start} is not finite")));
@@ -331,20 +262,11 @@ impl DatasetWriter {
         if !interleaved.len().is_multiple_of(channels) {
             return Err(invalid(
                 &path,
-                format!(
-                    "{} samples is not a multiple of {channels} channels",
-                    interleaved.len()
-                ),
+                format!("{} samples is not a multiple of {channels} channels", interleaved.len()),
             ));
         }
-        if let Some(i) = interleaved
-            .iter()
-            .position(|x| !x.is_finite() || x.abs() > 1.0)
-        {
-            return Err(invalid(
-                &path,
-                format!("sample {i} = {} outside [-1, 1]", interleaved[i]),
-            ));
+        if let Some(i) = interleaved.iter().position(|x| !x.is_finite() || x.abs() > 1.0) {
+            return Err(invalid(&path, format!("sample {i} = {} outside [-1, 1]", interleaved[i])));
         }
         let spec = hound::WavSpec {
             channels: channels as u16,
@@ -355,8 +277,7 @@ impl DatasetWriter {
         let wav_err = |e: hound::Error| invalid(&path, format!("cannot write WAV: {e}"));
         let mut w = hound::WavWriter::create(&path, spec).map_err(wav_err)?;
         for &x in interleaved {
-            w.write_sample((x * i16::MAX as f32).round() as i16)
-                .map_err(wav_err)?;
+            w.write_sample((x * i16::MAX as f32).round() as i16).map_err(wav_err)?;
         }
         w.finalize().map_err(wav_err)?;
         let start_path = self.dir.join(AUDIO_START_FILE);

@@ -59,7 +59,14 @@ impl LogWriter {
     pub fn create(path: &Path, robot: &str, hello: &Hello, limits: &Limits) -> Result<LogWriter, LogError> {
         let io_err = |source| LogError::Io { path: path.to_path_buf(), source };
         let file = File::create(path).map_err(io_err)?;
-        let mut w = LogWriter { path: path.to_path_buf(), out: BufWriter::new(file), robot: robot.to_string(), limits: *limits, last: None, records: 0 };
+        let mut w = LogWriter {
+            path: path.to_path_buf(),
+            out: BufWriter::new(file),
+            robot: robot.to_string(),
+            limits: *limits,
+            last: None,
+            records: 0,
+        };
         w.out.write_all(&LOG_MAGIC).map_err(io_err)?;
         w.out.write_all(&LOG_VERSION.to_le_bytes()).map_err(io_err)?;
         let env = Envelope { robot: robot.to_string(), epoch: 0, seq: 0, payload: Payload::Hello(hello.clone()) };
@@ -71,16 +78,26 @@ impl LogWriter {
     pub fn append(&mut self, id: KeyframeId, keyframe: &Keyframe) -> Result<(), LogError> {
         let record = self.records;
         if self.last.is_some_and(|l| l >= id) {
-            return Err(LogError::Content { path: self.path.clone(), record, reason: format!("keyframe id ({}, {}) does not increase", id.epoch, id.seq) });
+            return Err(LogError::Content {
+                path: self.path.clone(),
+                record,
+                reason: format!("keyframe id ({}, {}) does not increase", id.epoch, id.seq),
+            });
         }
-        let env = Envelope { robot: self.robot.clone(), epoch: id.epoch, seq: id.seq, payload: Payload::Keyframe(keyframe.clone()) };
+        let env = Envelope {
+            robot: self.robot.clone(),
+            epoch: id.epoch,
+            seq: id.seq,
+            payload: Payload::Keyframe(keyframe.clone()),
+        };
         self.record(&env, record)?;
         self.last = Some(id);
         Ok(())
     }
 
     fn record(&mut self, env: &Envelope, record: usize) -> Result<(), LogError> {
-        let bytes = env.encode(&self.limits).map_err(|source| LogError::Message { path: self.path.clone(), record, source })?;
+        let bytes =
+            env.encode(&self.limits).map_err(|source| LogError::Message { path: self.path.clone(), record, source })?;
         let io_err = |source| LogError::Io { path: self.path.clone(), source };
         self.out.write_all(&(bytes.len() as u32).to_le_bytes()).map_err(io_err)?;
         self.out.write_all(&bytes).map_err(io_err)?;
@@ -103,7 +120,9 @@ pub fn read_log(path: &Path, limits: &Limits) -> Result<KeyframeLog, LogError> {
     let mut head = [0u8; 6];
     match r.read_exact(&mut head) {
         Ok(()) => {}
-        Err(e) if e.kind() == io::ErrorKind::UnexpectedEof => return Err(LogError::BadMagic { path: path.to_path_buf() }),
+        Err(e) if e.kind() == io::ErrorKind::UnexpectedEof => {
+            return Err(LogError::BadMagic { path: path.to_path_buf() });
+        }
         Err(e) => return Err(io_err(e)),
     }
     if head[..4] != LOG_MAGIC {
@@ -136,7 +155,8 @@ pub fn read_log(path: &Path, limits: &Limits) -> Result<KeyframeLog, LogError> {
         if read_full(&mut r, &mut buf).map_err(io_err)? != len {
             return Err(LogError::Truncated { path: path.to_path_buf(), record });
         }
-        let env = decode(&buf, limits).map_err(|source| LogError::Message { path: path.to_path_buf(), record, source })?;
+        let env =
+            decode(&buf, limits).map_err(|source| LogError::Message { path: path.to_path_buf(), record, source })?;
         match (&hello, env.payload) {
             (None, Payload::Hello(h)) => hello = Some((env.robot, h)),
             (None, _) => return Err(content(record, "the first record must be a hello".into())),

@@ -11,11 +11,7 @@ use af_graph::load::{AnyGraph, load};
 use af_graph::{GraphPose, Optimizer, OptimizerOptions, PoseGraph};
 use criterion::{Criterion, criterion_group, criterion_main};
 
-fn bench_graph<P: GraphPose<D>, const D: usize>(
-    c: &mut Criterion,
-    name: &str,
-    graph: &PoseGraph<P, D>,
-) {
+fn bench_graph<P: GraphPose<D>, const D: usize>(c: &mut Criterion, name: &str, graph: &PoseGraph<P, D>) {
     let options = OptimizerOptions::default();
     c.bench_function(&format!("lm/{name}"), |b| {
         b.iter(|| {
@@ -34,13 +30,7 @@ fn bench_graph<P: GraphPose<D>, const D: usize>(
 }
 
 fn benchmarks(c: &mut Criterion) {
-    for name in [
-        "sphere2500",
-        "parking-garage",
-        "M3500",
-        "intel",
-        "smallGrid3D",
-    ] {
+    for name in ["sphere2500", "parking-garage", "M3500", "intel", "smallGrid3D"] {
         let Some(path) = af_common::data::data_path(format!("posegraph/{name}.g2o")) else {
             continue;
         };

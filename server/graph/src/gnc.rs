@@ -88,43 +88,23 @@ impl<const D: usize> Optimizer<D> {
         graph: &mut PoseGraph<P, D>,
         gnc: &GncOptions,
     ) -> Result<GncReport, GraphError> {
-        let c2 = gnc
-            .threshold
-            .or_else(|| chi2_quantile(D, 0.99))
-            .unwrap_or(D as f64 * 3.0);
+        let c2 = gnc.threshold.or_else(|| chi2_quantile(D, 0.99)).unwrap_or(D as f64 * 3.0);
         // Inner solves are warm-started and the weights change after each, so they stop early; the final solve,
         // with the outliers removed, runs to the caller's tolerances.
         let saved = self.options;
         self.options.max_iterations = gnc.inner_iterations.max(1);
-        self.options.relative_decrease = self
-            .options
-            .relative_decrease
-            .max(gnc.inner_relative_decrease);
+        self.options.relative_decrease = self.options.relative_decrease.max(gnc.inner_relative_decrease);
         let graduated = self.graduate(graph, gnc, c2);
         self.options = saved;
         let (mut weights, initial, mut iterations, outer_iterations, converged) = graduated?;
-        let candidates: Vec<usize> = (0..graph.num_edges())
-            .filter(|&k| !graph.edges()[k].known_inlier)
-            .collect();
+        let candidates: Vec<usize> = (0..graph.num_edges()).filter(|&k| !graph.edges()[k].known_inlier).collect();
         for &k in &candidates {
             weights[k] = if weights[k] >= 0.5 { 1.0 } else { 0.0 };
         }
         let last = self.optimize_weighted(graph, Some(&weights))?;
         iterations += last.iterations;
-        let rejected = candidates
-            .into_iter()
-            .filter(|&k| weights[k] == 0.0)
-            .collect();
-        Ok(GncReport {
-            weights,
-            rejected,
-            threshold: c2,
-            outer_iterations,
-            iterations,
-            converged,
-            initial,
-            last,
-        })
+        let rejected = candidates.into_iter().filter(|&k| weights[k] == 0.0).collect();
+        Ok(GncReport { weights, rejected, threshold: c2, outer_iterations, iterations, converged, initial, last })
     }
 
     /// The GNC loop: least-squares start, then weight updates with growing `mu` until the weights are binary.
@@ -143,10 +123,7 @@ impl<const D: usize> Optimizer<D> {
         // slowly, and its optimum is not worth reaching).
         let initial = self.optimize_weighted(graph, Some(&weights))?;
         let mut iterations = initial.iterations;
-        let s_max = candidates
-            .iter()
-            .map(|&k| graph.edge_chi2(k, model))
-            .fold(0.0f64, f64::max);
+        let s_max = candidates.iter().map(|&k| graph.edge_chi2(k, model)).fold(0.0f64, f64::max);
         if s_max <= c2 {
             return Ok((weights, initial, iterations, 0, true));
         }
@@ -165,13 +142,7 @@ impl<const D: usize> Optimizer<D> {
             }
             mu *= gnc.mu_factor;
         }
-        Ok((
-            weights,
-            initial,
-            iterations,
-            gnc.max_outer_iterations,
-            false,
-        ))
+        Ok((weights, initial, iterations, gnc.max_outer_iterations, false))
     }
 }
 

@@ -25,14 +25,7 @@ pub struct Edge<P, const D: usize> {
 impl<P, const D: usize> Edge<P, D> {
     /// A plain least-squares edge that robust methods may reject.
     pub fn new(from: NodeKey, to: NodeKey, t_from_to: P, information: SMatrix<f64, D, D>) -> Self {
-        Self {
-            from,
-            to,
-            t_from_to,
-            information,
-            kernel: Kernel::None,
-            known_inlier: false,
-        }
+        Self { from, to, t_from_to, information, kernel: Kernel::None, known_inlier: false }
     }
 }
 
@@ -97,22 +90,15 @@ impl<P: GraphPose<D>, const D: usize> PoseGraph<P, D> {
     /// Adds an edge between existing nodes; returns its index. The information matrix must be symmetric
     /// positive definite.
     pub fn add_edge(&mut self, edge: Edge<P, D>) -> Result<usize, GraphError> {
-        let i = self
-            .node_index(edge.from)
-            .ok_or(GraphError::UnknownNode(edge.from))?;
-        let j = self
-            .node_index(edge.to)
-            .ok_or(GraphError::UnknownNode(edge.to))?;
+        let i = self.node_index(edge.from).ok_or(GraphError::UnknownNode(edge.from))?;
+        let j = self.node_index(edge.to).ok_or(GraphError::UnknownNode(edge.to))?;
         if i == j {
             return Err(GraphError::SelfEdge(edge.from));
         }
         let info = &edge.information;
         let symmetric = (info - info.transpose()).abs().max() <= 1e-9 * info.abs().max();
         if !symmetric || !info.iter().all(|v| v.is_finite()) || info.cholesky().is_none() {
-            return Err(GraphError::NotPositiveDefinite {
-                from: edge.from,
-                to: edge.to,
-            });
+            return Err(GraphError::NotPositiveDefinite { from: edge.from, to: edge.to });
         }
         self.ends.push((i, j));
         self.z_inv.push(edge.t_from_to.inverse());
@@ -205,9 +191,7 @@ impl<P: GraphPose<D>, const D: usize> PoseGraph<P, D> {
 
     /// `sum e^T Omega e` over all edges, without kernels. With [`ErrorModel::G2o`] this is the chi2 g2o reports.
     pub fn chi2(&self, model: ErrorModel) -> f64 {
-        (0..self.edges.len())
-            .map(|k| self.edge_chi2(k, model))
-            .sum()
+        (0..self.edges.len()).map(|k| self.edge_chi2(k, model)).sum()
     }
 
     /// GTSAM's `NonlinearFactorGraph::error`: `sum e^T Omega e / 2` with geodesic errors, without kernels.
@@ -288,19 +272,10 @@ mod tests {
         let mut g = PoseGraph2::new();
         g.add_node(k(0), Isometry2::identity()).unwrap();
         g.add_node(k(1), Isometry2::identity()).unwrap();
-        assert!(matches!(
-            g.add_node(k(1), Isometry2::identity()),
-            Err(GraphError::DuplicateNode(_))
-        ));
+        assert!(matches!(g.add_node(k(1), Isometry2::identity()), Err(GraphError::DuplicateNode(_))));
         let z = Isometry2::new(Vector2::new(1.0, 0.0), 0.0);
-        assert!(matches!(
-            g.add_edge(Edge::new(k(0), k(2), z, Matrix3::identity())),
-            Err(GraphError::UnknownNode(_))
-        ));
-        assert!(matches!(
-            g.add_edge(Edge::new(k(0), k(0), z, Matrix3::identity())),
-            Err(GraphError::SelfEdge(_))
-        ));
+        assert!(matches!(g.add_edge(Edge::new(k(0), k(2), z, Matrix3::identity())), Err(GraphError::UnknownNode(_))));
+        assert!(matches!(g.add_edge(Edge::new(k(0), k(0), z, Matrix3::identity())), Err(GraphError::SelfEdge(_))));
         let indefinite = Matrix3::new(1.0, 2.0, 0.0, 2.0, 1.0, 0.0, 0.0, 0.0, 1.0);
         assert!(matches!(
             g.add_edge(Edge::new(k(0), k(1), z, indefinite)),
@@ -308,8 +283,7 @@ mod tests {
         ));
         let asymmetric = Matrix3::new(1.0, 0.5, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0);
         assert!(g.add_edge(Edge::new(k(0), k(1), z, asymmetric)).is_err());
-        g.add_edge(Edge::new(k(0), k(1), z, Matrix3::identity()))
-            .unwrap();
+        g.add_edge(Edge::new(k(0), k(1), z, Matrix3::identity())).unwrap();
         assert_eq!(g.num_edges(), 1);
         // Unit translation error with identity information: chi2 1 in both models.
         assert!((g.chi2(ErrorModel::G2o) - 1.0).abs() < 1e-15);
@@ -323,10 +297,8 @@ mod tests {
             g.add_node(k(s), Isometry2::identity()).unwrap();
         }
         let z = Isometry2::identity();
-        g.add_edge(Edge::new(k(5), k(3), z, Matrix3::identity()))
-            .unwrap();
-        g.add_edge(Edge::new(k(9), k(7), z, Matrix3::identity()))
-            .unwrap();
+        g.add_edge(Edge::new(k(5), k(3), z, Matrix3::identity())).unwrap();
+        g.add_edge(Edge::new(k(9), k(7), z, Matrix3::identity())).unwrap();
         // Components {5,3}, {9,7}, {8}: smallest keys 3, 7, 8 are fixed.
         assert_eq!(g.gauge_fixed(), vec![false, true, false, true, true]);
         g.set_fixed(k(9), true).unwrap();

@@ -65,16 +65,11 @@ pub fn initialize_from_edges<P: GraphPose<D>, const D: usize>(graph: &mut PoseGr
             continue;
         }
         // Node j in chain i's frame is local_i * Z; its chain frame is that times local_j^-1.
-        let t_ci_cj = local[i]
-            .compose(&graph.edges()[k].t_from_to)
-            .compose(&local[j].inverse());
+        let t_ci_cj = local[i].compose(&graph.edges()[k].t_from_to).compose(&local[j].inverse());
         if ci < cj {
             proposals.entry((ci, cj)).or_default().push(t_ci_cj);
         } else {
-            proposals
-                .entry((cj, ci))
-                .or_default()
-                .push(t_ci_cj.inverse());
+            proposals.entry((cj, ci)).or_default().push(t_ci_cj.inverse());
         }
     }
     let mut links: Vec<(usize, usize, usize, P)> = proposals
@@ -122,26 +117,15 @@ pub fn initialize_from_edges<P: GraphPose<D>, const D: usize>(graph: &mut PoseGr
         }
     }
     for i in 0..n {
-        graph.poses[i] = t_world_chain[chain[i]]
-            .expect("every chain placed")
-            .compose(&local[i]);
+        graph.poses[i] = t_world_chain[chain[i]].expect("every chain placed").compose(&local[i]);
     }
 }
 
 /// Pose of the other end of edge `k`, given node `from`'s pose.
-fn propagate<P: GraphPose<D>, const D: usize>(
-    graph: &PoseGraph<P, D>,
-    k: usize,
-    from: usize,
-    x_from: &P,
-) -> P {
+fn propagate<P: GraphPose<D>, const D: usize>(graph: &PoseGraph<P, D>, k: usize, from: usize, x_from: &P) -> P {
     let (i, _) = graph.edge_ends(k);
     let z = &graph.edges()[k].t_from_to;
-    if i == from {
-        x_from.compose(z)
-    } else {
-        x_from.compose(&z.inverse())
-    }
+    if i == from { x_from.compose(z) } else { x_from.compose(&z.inverse()) }
 }
 
 /// The proposal most others agree with, and how many agree (itself included).
@@ -184,26 +168,16 @@ mod tests {
     #[test]
     fn chains_odometry_and_joins_robots_through_the_agreeing_loops() {
         // Two robots on the same circle; robot 1 starts a quarter turn later.
-        let pose = |a: f64| {
-            Isometry2::new(
-                Vector2::new(5.0 * a.cos(), 5.0 * a.sin()),
-                a + std::f64::consts::FRAC_PI_2,
-            )
-        };
+        let pose = |a: f64| Isometry2::new(Vector2::new(5.0 * a.cos(), 5.0 * a.sin()), a + std::f64::consts::FRAC_PI_2);
         let truth = |robot: u32, s: u64| pose(0.1 * s as f64 + if robot == 1 { 1.5 } else { 0.0 });
         let mut g = PoseGraph2::new();
         for robot in 0..2u32 {
             for s in 0..30u64 {
-                g.add_node(NodeKey::new(robot, 0, s), Isometry2::identity())
-                    .unwrap();
+                g.add_node(NodeKey::new(robot, 0, s), Isometry2::identity()).unwrap();
                 if s > 0 {
                     let z = truth(robot, s - 1).inverse() * truth(robot, s);
-                    let mut e = Edge::new(
-                        NodeKey::new(robot, 0, s - 1),
-                        NodeKey::new(robot, 0, s),
-                        z,
-                        Matrix3::identity(),
-                    );
+                    let mut e =
+                        Edge::new(NodeKey::new(robot, 0, s - 1), NodeKey::new(robot, 0, s), z, Matrix3::identity());
                     e.known_inlier = true;
                     g.add_edge(e).unwrap();
                 }
@@ -212,23 +186,11 @@ mod tests {
         // Three correct loops (robot 0 at s+15 meets robot 1 at s) and two wrong ones.
         for s in [2u64, 6, 10] {
             let z = truth(0, s + 15).inverse() * truth(1, s);
-            g.add_edge(Edge::new(
-                NodeKey::new(0, 0, s + 15),
-                NodeKey::new(1, 0, s),
-                z,
-                Matrix3::identity(),
-            ))
-            .unwrap();
+            g.add_edge(Edge::new(NodeKey::new(0, 0, s + 15), NodeKey::new(1, 0, s), z, Matrix3::identity())).unwrap();
         }
         for (a, b) in [(3u64, 20u64), (25, 4)] {
             let z = Isometry2::new(Vector2::new(3.0, -1.0), 2.0);
-            g.add_edge(Edge::new(
-                NodeKey::new(0, 0, a),
-                NodeKey::new(1, 0, b),
-                z,
-                Matrix3::identity(),
-            ))
-            .unwrap();
+            g.add_edge(Edge::new(NodeKey::new(0, 0, a), NodeKey::new(1, 0, b), z, Matrix3::identity())).unwrap();
         }
         initialize_from_edges(&mut g);
         let t_world_truth = truth(0, 0);
@@ -236,10 +198,7 @@ mod tests {
             for s in 0..30u64 {
                 let est = g.pose(NodeKey::new(robot, 0, s)).unwrap();
                 let expected = t_world_truth.inverse() * truth(robot, s);
-                assert!(
-                    (est.translation.vector - expected.translation.vector).norm() < 1e-9,
-                    "robot {robot} seq {s}"
-                );
+                assert!((est.translation.vector - expected.translation.vector).norm() < 1e-9, "robot {robot} seq {s}");
                 assert!(est.rotation.angle_to(&expected.rotation).abs() < 1e-9);
             }
         }

@@ -59,10 +59,7 @@ pub fn chi2_quantile(dof: usize, probability: f64) -> Option<f64> {
         (6, 0.95, 12.591587243743977),
         (6, 0.99, 16.811893829770927),
     ];
-    TABLE
-        .iter()
-        .find(|(d, p, _)| *d == dof && (p - probability).abs() < 1e-12)
-        .map(|(_, _, q)| *q)
+    TABLE.iter().find(|(d, p, _)| *d == dof && (p - probability).abs() < 1e-12).map(|(_, _, q)| *q)
 }
 
 #[cfg(test)]
@@ -71,11 +68,7 @@ mod tests {
 
     #[test]
     fn weights_are_derivatives_of_the_costs() {
-        for k in [
-            Kernel::None,
-            Kernel::Huber { delta2: 2.0 },
-            Kernel::Cauchy { c2: 3.0 },
-        ] {
+        for k in [Kernel::None, Kernel::Huber { delta2: 2.0 }, Kernel::Cauchy { c2: 3.0 }] {
             for s in [0.1, 1.0, 1.9, 2.5, 10.0, 400.0] {
                 let h = 1e-6 * s;
                 let numeric = (k.cost(s + h) - k.cost(s - h)) / (2.0 * h);

@@ -14,13 +14,9 @@ pub struct NodeKey {
 /// A g2o id that cannot be mapped onto a [`NodeKey`], or a key that has no g2o id.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum KeyError {
-    #[error(
-        "g2o id {0} has top byte {1:#04x}, which is neither 0 (plain id) nor a letter (GTSAM Symbol key)"
-    )]
+    #[error("g2o id {0} has top byte {1:#04x}, which is neither 0 (plain id) nor a letter (GTSAM Symbol key)")]
     UnknownEncoding(u64, u8),
-    #[error(
-        "node {0} has no g2o id: robots 0..=51, epochs 0..=255 and sequence numbers below 2^48 have one"
-    )]
+    #[error("node {0} has no g2o id: robots 0..=51, epochs 0..=255 and sequence numbers below 2^48 have one")]
     NotEncodable(NodeKey),
 }
 
@@ -46,11 +42,7 @@ impl NodeKey {
             b'A'..=b'Z' => 26 + u32::from(top - b'A'),
             _ => return Err(KeyError::UnknownEncoding(id, top)),
         };
-        Ok(Self::new(
-            robot,
-            ((id >> SEQ_BITS) & 0xff) as u32,
-            id & SEQ_MASK,
-        ))
+        Ok(Self::new(robot, ((id >> SEQ_BITS) & 0xff) as u32, id & SEQ_MASK))
     }
 
     /// The GTSAM `(Labeled)Symbol` id of this key, the inverse of [`NodeKey::from_g2o_id`] for symbol ids.
@@ -82,42 +74,20 @@ mod tests {
     fn decodes_plain_and_symbol_ids() {
         assert_eq!(NodeKey::from_g2o_id(42).unwrap(), NodeKey::new(0, 0, 42));
         // distributed-mapper's README: 6989586621679009792 = 'a',0 and 7061644215716937728 = 'b',0.
-        assert_eq!(
-            NodeKey::from_g2o_id(6989586621679009792).unwrap(),
-            NodeKey::new(0, 0, 0)
-        );
-        assert_eq!(
-            NodeKey::from_g2o_id(7061644215716937730).unwrap(),
-            NodeKey::new(1, 0, 2)
-        );
+        assert_eq!(NodeKey::from_g2o_id(6989586621679009792).unwrap(), NodeKey::new(0, 0, 0));
+        assert_eq!(NodeKey::from_g2o_id(7061644215716937730).unwrap(), NodeKey::new(1, 0, 2));
         let labeled = (u64::from(b'c') << 56) | (3 << 48) | 77;
-        assert_eq!(
-            NodeKey::from_g2o_id(labeled).unwrap(),
-            NodeKey::new(2, 3, 77)
-        );
-        assert_eq!(
-            NodeKey::from_g2o_id(u64::from(b'B') << 56 | 5).unwrap(),
-            NodeKey::new(27, 0, 5)
-        );
-        assert!(matches!(
-            NodeKey::from_g2o_id(0x01 << 56),
-            Err(KeyError::UnknownEncoding(_, 1))
-        ));
+        assert_eq!(NodeKey::from_g2o_id(labeled).unwrap(), NodeKey::new(2, 3, 77));
+        assert_eq!(NodeKey::from_g2o_id(u64::from(b'B') << 56 | 5).unwrap(), NodeKey::new(27, 0, 5));
+        assert!(matches!(NodeKey::from_g2o_id(0x01 << 56), Err(KeyError::UnknownEncoding(_, 1))));
     }
 
     #[test]
     fn symbol_ids_round_trip() {
-        for key in [
-            NodeKey::new(0, 0, 0),
-            NodeKey::new(5, 0, 219),
-            NodeKey::new(51, 255, SEQ_MASK),
-        ] {
+        for key in [NodeKey::new(0, 0, 0), NodeKey::new(5, 0, 219), NodeKey::new(51, 255, SEQ_MASK)] {
             assert_eq!(NodeKey::from_g2o_id(key.to_g2o_id().unwrap()).unwrap(), key);
         }
-        assert_eq!(
-            NodeKey::new(1, 0, 0).to_g2o_id().unwrap(),
-            7061644215716937728
-        );
+        assert_eq!(NodeKey::new(1, 0, 0).to_g2o_id().unwrap(), 7061644215716937728);
         assert!(NodeKey::new(52, 0, 0).to_g2o_id().is_err());
         assert!(NodeKey::new(0, 256, 0).to_g2o_id().is_err());
         assert!(NodeKey::new(0, 0, 1 << 48).to_g2o_id().is_err());

@@ -9,8 +9,8 @@
 
 use af_common::se3::{self, hat};
 use nalgebra::{
-    Complex, Isometry2, Isometry3, Matrix2, Matrix3, Matrix6, SMatrix, SVector, UnitComplex,
-    UnitQuaternion, Vector2, Vector6,
+    Complex, Isometry2, Isometry3, Matrix2, Matrix3, Matrix6, SMatrix, SVector, UnitComplex, UnitQuaternion, Vector2,
+    Vector6,
 };
 
 /// How an edge error is computed from `E = Z^-1 X_i^-1 X_j`.
@@ -26,9 +26,7 @@ pub enum ErrorModel {
 }
 
 /// A pose type the optimiser can work with; `D` is the tangent dimension.
-pub trait GraphPose<const D: usize>:
-    Copy + std::fmt::Debug + PartialEq + Send + Sync + 'static
-{
+pub trait GraphPose<const D: usize>: Copy + std::fmt::Debug + PartialEq + Send + Sync + 'static {
     fn identity() -> Self;
     /// `self * other`.
     fn compose(&self, other: &Self) -> Self;
@@ -67,10 +65,7 @@ impl<const D: usize> Linearization<D> {
 
     /// The edge's gradient blocks for a weighted `omega_e = w Omega e`: `J_j^T omega_e = b` and
     /// `Ad^T b` (`J_i^T omega_e` is its negative).
-    pub(crate) fn gradient_blocks(
-        &self,
-        omega_e: &SVector<f64, D>,
-    ) -> (SVector<f64, D>, SVector<f64, D>) {
+    pub(crate) fn gradient_blocks(&self, omega_e: &SVector<f64, D>) -> (SVector<f64, D>, SVector<f64, D>) {
         let b = self.jac_e.transpose() * omega_e;
         (b, self.adjoint.transpose() * b)
     }
@@ -94,17 +89,12 @@ impl<const D: usize> Linearization<D> {
 fn jacobian_inverse_coefficients(theta: f64) -> (f64, f64) {
     if theta < 0.05 {
         let t2 = theta * theta;
-        (
-            1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0,
-            1.0 / 360.0 + t2 / 7560.0 + t2 * t2 / 201600.0,
-        )
+        (1.0 / 12.0 + t2 / 720.0 + t2 * t2 / 30240.0, 1.0 / 360.0 + t2 / 7560.0 + t2 * t2 / 201600.0)
     } else {
         let (half_sin, half_cos) = (0.5 * theta).sin_cos();
         let cot_half = half_cos / half_sin;
         let c = 1.0 / (theta * theta) - cot_half / (2.0 * theta);
-        let dc = -2.0 / theta.powi(3)
-            + cot_half / (2.0 * theta * theta)
-            + 1.0 / (4.0 * theta * half_sin * half_sin);
+        let dc = -2.0 / theta.powi(3) + cot_half / (2.0 * theta * theta) + 1.0 / (4.0 * theta * half_sin * half_sin);
         (c, dc / theta)
     }
 }
@@ -160,15 +150,10 @@ impl GraphPose<6> for Isometry3<f64> {
                 // d(Jl^-1(phi) t)/dphi, with Jl^-1 t = t - phi x t / 2 + c phi x (phi x t).
                 let pxpxt = phi.cross(&phi.cross(&t_e));
                 let d_rho_d_phi = 0.5 * hat(&t_e)
-                    + c * (phi * t_e.transpose() + Matrix3::identity() * phi.dot(&t_e)
-                        - 2.0 * t_e * phi.transpose())
+                    + c * (phi * t_e.transpose() + Matrix3::identity() * phi.dot(&t_e) - 2.0 * t_e * phi.transpose())
                     + dc * pxpxt * phi.transpose();
-                jac_e
-                    .fixed_view_mut::<3, 3>(0, 0)
-                    .copy_from(&(jl_inv * r_e));
-                jac_e
-                    .fixed_view_mut::<3, 3>(0, 3)
-                    .copy_from(&(d_rho_d_phi * jr_inv));
+                jac_e.fixed_view_mut::<3, 3>(0, 0).copy_from(&(jl_inv * r_e));
+                jac_e.fixed_view_mut::<3, 3>(0, 3).copy_from(&(d_rho_d_phi * jr_inv));
                 jac_e.fixed_view_mut::<3, 3>(3, 3).copy_from(&jr_inv);
                 Vector6::new(rho.x, rho.y, rho.z, phi.x, phi.y, phi.z)
             }
@@ -183,11 +168,7 @@ impl GraphPose<6> for Isometry3<f64> {
                 Vector6::new(t_e.x, t_e.y, t_e.z, v.x, v.y, v.z)
             }
         };
-        Linearization {
-            error: err,
-            jac_e,
-            adjoint: se3::se3_adjoint(&d.inverse()),
-        }
+        Linearization { error: err, jac_e, adjoint: se3::se3_adjoint(&d.inverse()) }
     }
 }
 
@@ -203,10 +184,7 @@ fn se2_v(theta: f64) -> (Complex<f64>, Complex<f64>) {
     } else {
         let (s, c) = theta.sin_cos();
         let t2 = theta * theta;
-        (
-            Complex::new(s / theta, (1.0 - c) / theta),
-            Complex::new((theta * c - s) / t2, (theta * s - 1.0 + c) / t2),
-        )
+        (Complex::new(s / theta, (1.0 - c) / theta), Complex::new((theta * c - s) / t2, (theta * s - 1.0 + c) / t2))
     }
 }
 
@@ -271,25 +249,17 @@ impl GraphPose<3> for Isometry2<f64> {
                 let tc = Complex::new(t.x, t.y);
                 let rho = w * tc;
                 let d_rho = -dv * w * w * tc;
-                jac_e
-                    .fixed_view_mut::<2, 2>(0, 0)
-                    .copy_from(&complex_matrix(w * rot));
+                jac_e.fixed_view_mut::<2, 2>(0, 0).copy_from(&complex_matrix(w * rot));
                 jac_e[(0, 2)] = d_rho.re;
                 jac_e[(1, 2)] = d_rho.im;
                 SVector::<f64, 3>::new(rho.re, rho.im, theta)
             }
             ErrorModel::G2o => {
-                jac_e
-                    .fixed_view_mut::<2, 2>(0, 0)
-                    .copy_from(&complex_matrix(rot));
+                jac_e.fixed_view_mut::<2, 2>(0, 0).copy_from(&complex_matrix(rot));
                 SVector::<f64, 3>::new(t.x, t.y, theta)
             }
         };
-        Linearization {
-            error: err,
-            jac_e,
-            adjoint: adjoint2(&d.inverse()),
-        }
+        Linearization { error: err, jac_e, adjoint: adjoint2(&d.inverse()) }
     }
 }
 
@@ -299,10 +269,7 @@ mod tests {
     use nalgebra::{Translation3, Vector3};
 
     fn pose3(t: [f64; 3], r: [f64; 3]) -> Isometry3<f64> {
-        Isometry3::from_parts(
-            Translation3::new(t[0], t[1], t[2]),
-            UnitQuaternion::from_scaled_axis(Vector3::from(r)),
-        )
+        Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), UnitQuaternion::from_scaled_axis(Vector3::from(r)))
     }
 
     /// Central differences of the error with respect to right perturbations, the reference for the analytic
@@ -337,20 +304,11 @@ mod tests {
             let lin = P::linearize(model, &z_inv, x_i, x_j);
             let (e, ji, jj) = (lin.error, lin.jac_i(), lin.jac_j());
             let e2 = P::error(model, &z_inv, x_i, x_j);
-            assert!(
-                (e - e2).norm() < 1e-12,
-                "error differs between linearize and error"
-            );
+            assert!((e - e2).norm() < 1e-12, "error differs between linearize and error");
             let (ni, nj) = numeric(model, &z_inv, x_i, x_j);
             let scale = 1.0 + ni.abs().max().max(nj.abs().max());
-            assert!(
-                (ji - ni).abs().max() < 1e-7 * scale,
-                "{model:?} d/dxi\n{ji}\nnumeric\n{ni}"
-            );
-            assert!(
-                (jj - nj).abs().max() < 1e-7 * scale,
-                "{model:?} d/dxj\n{jj}\nnumeric\n{nj}"
-            );
+            assert!((ji - ni).abs().max() < 1e-7 * scale, "{model:?} d/dxi\n{ji}\nnumeric\n{ni}");
+            assert!((jj - nj).abs().max() < 1e-7 * scale, "{model:?} d/dxj\n{jj}\nnumeric\n{nj}");
         }
     }
 
@@ -359,31 +317,11 @@ mod tests {
         let x_i = pose3([1.0, -2.0, 0.5], [0.3, -0.2, 0.5]);
         // Errors from large to tiny rotations, including one near pi and one below the series threshold.
         let cases = [
-            (
-                pose3([0.3, 0.4, -0.2], [0.5, 0.1, -0.9]),
-                [0.1, 0.2, 0.3],
-                [0.2, -0.1, 0.4],
-            ),
-            (
-                pose3([2.0, -1.0, 3.0], [-1.0, 2.0, 0.5]),
-                [-0.7, 0.3, 0.2],
-                [2.9, 0.5, 0.3],
-            ),
-            (
-                pose3([0.1, 0.0, 0.0], [0.0, 0.0, 0.01]),
-                [0.0, 0.0, 0.0],
-                [0.001, -0.002, 0.0123],
-            ),
-            (
-                pose3([0.5, 0.5, 0.5], [0.2, 0.2, 0.2]),
-                [0.0, 0.0, 0.0],
-                [0.2, 0.2, 0.2 + 1e-5],
-            ),
-            (
-                pose3([1.0, 0.0, 0.0], [0.0, 0.0, 0.0]),
-                [0.0, 0.0, 0.0],
-                [0.03, -0.02, 0.01],
-            ),
+            (pose3([0.3, 0.4, -0.2], [0.5, 0.1, -0.9]), [0.1, 0.2, 0.3], [0.2, -0.1, 0.4]),
+            (pose3([2.0, -1.0, 3.0], [-1.0, 2.0, 0.5]), [-0.7, 0.3, 0.2], [2.9, 0.5, 0.3]),
+            (pose3([0.1, 0.0, 0.0], [0.0, 0.0, 0.01]), [0.0, 0.0, 0.0], [0.001, -0.002, 0.0123]),
+            (pose3([0.5, 0.5, 0.5], [0.2, 0.2, 0.2]), [0.0, 0.0, 0.0], [0.2, 0.2, 0.2 + 1e-5]),
+            (pose3([1.0, 0.0, 0.0], [0.0, 0.0, 0.0]), [0.0, 0.0, 0.0], [0.03, -0.02, 0.01]),
         ];
         for (z, dt, dr) in cases {
             // x_j chosen so that E = Z^-1 X_i^-1 X_j is the pose (dt, Exp(dr)).
@@ -395,13 +333,8 @@ mod tests {
     #[test]
     fn se2_jacobians_match_numeric_differentiation() {
         let x_i = Isometry2::new(Vector2::new(1.0, -2.0), 0.7);
-        for (dx, dy, dth) in [
-            (0.3, -0.2, 0.4),
-            (2.0, 1.0, 3.0),
-            (0.1, 0.05, 1e-3),
-            (-1.0, 0.5, -2.5),
-            (0.2, 0.1, 0.0),
-        ] {
+        for (dx, dy, dth) in [(0.3, -0.2, 0.4), (2.0, 1.0, 3.0), (0.1, 0.05, 1e-3), (-1.0, 0.5, -2.5), (0.2, 0.1, 0.0)]
+        {
             let z = Isometry2::new(Vector2::new(0.5, 0.25), -1.2);
             let x_j = x_i * z * Isometry2::new(Vector2::new(dx, dy), dth);
             check(&z, &x_i, &x_j);
@@ -420,13 +353,7 @@ mod tests {
         let e2 = Isometry2::new(Vector2::new(1.0, 2.0), 0.7);
         let id2 = Isometry2::identity();
         let log2 = Isometry2::error(ErrorModel::Geodesic, &id2, &id2, &e2);
-        assert!(
-            (log2 - SVector::<f64, 3>::new(1.65882926, 1.56765851, 0.7))
-                .abs()
-                .max()
-                < 1e-8,
-            "{log2}"
-        );
+        assert!((log2 - SVector::<f64, 3>::new(1.65882926, 1.56765851, 0.7)).abs().max() < 1e-8, "{log2}");
     }
 
     #[test]
@@ -436,21 +363,11 @@ mod tests {
         let err = Isometry3::error(ErrorModel::G2o, &id, &id, &e);
         let half = (0.3f64 * 0.3 + 0.04 + 0.25).sqrt() / 2.0;
         let axis = Vector3::new(0.3, -0.2, 0.5).normalize() * half.sin();
-        assert!(
-            (err - Vector6::new(1.0, 2.0, -0.5, axis.x, axis.y, axis.z))
-                .abs()
-                .max()
-                < 1e-15
-        );
+        assert!((err - Vector6::new(1.0, 2.0, -0.5, axis.x, axis.y, axis.z)).abs().max() < 1e-15);
         // q and -q are the same rotation; the error picks w >= 0.
         let mut flipped = e;
         flipped.rotation = UnitQuaternion::new_unchecked(-flipped.rotation.into_inner());
-        assert!(
-            (Isometry3::error(ErrorModel::G2o, &id, &id, &flipped) - err)
-                .abs()
-                .max()
-                < 1e-15
-        );
+        assert!((Isometry3::error(ErrorModel::G2o, &id, &id, &flipped) - err).abs().max() < 1e-15);
     }
 
     #[test]
@@ -466,10 +383,8 @@ mod tests {
         );
         assert!((y.to_homogeneous() - expected.to_homogeneous()).abs().max() < 1e-14);
         // The SE(2) exponential agrees with the SE(3) one on planar motions.
-        let p = Isometry2::new(Vector2::new(1.0, 2.0), 0.3)
-            .retract(&SVector::<f64, 3>::new(0.1, 0.0, 0.2));
-        let q = Isometry2::new(Vector2::new(1.0, 2.0), 0.3)
-            * Isometry2::new(Vector2::new(t.x, t.y), 0.2);
+        let p = Isometry2::new(Vector2::new(1.0, 2.0), 0.3).retract(&SVector::<f64, 3>::new(0.1, 0.0, 0.2));
+        let q = Isometry2::new(Vector2::new(1.0, 2.0), 0.3) * Isometry2::new(Vector2::new(t.x, t.y), 0.2);
         assert!((p.to_homogeneous() - q.to_homogeneous()).abs().max() < 1e-14);
     }
 }

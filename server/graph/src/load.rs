@@ -26,41 +26,19 @@ pub enum LoadError {
     #[error(transparent)]
     Kimera(#[from] KimeraError),
     #[error("{}: line {line}: {source}", file.display())]
-    Key {
-        file: PathBuf,
-        line: usize,
-        source: KeyError,
-    },
+    Key { file: PathBuf, line: usize, source: KeyError },
     #[error("{}: line {line}: {source}", file.display())]
-    Graph {
-        file: PathBuf,
-        line: usize,
-        source: GraphError,
-    },
+    Graph { file: PathBuf, line: usize, source: GraphError },
     #[error("{}: line {line}: {what} in a graph that started with {first} (SE(2) and SE(3) cannot be mixed)", file.display())]
-    MixedDimensions {
-        file: PathBuf,
-        line: usize,
-        what: &'static str,
-        first: &'static str,
-    },
+    MixedDimensions { file: PathBuf, line: usize, what: &'static str, first: &'static str },
     #[error("{}: line {line}: vertex {id} was already declared in {} line {first_line}", file.display(), first_file.display())]
-    DuplicateVertex {
-        file: PathBuf,
-        line: usize,
-        id: u64,
-        first_file: PathBuf,
-        first_line: usize,
-    },
+    DuplicateVertex { file: PathBuf, line: usize, id: u64, first_file: PathBuf, first_line: usize },
     #[error("{}: no vertices and no edges", path.display())]
     Empty { path: PathBuf },
     #[error("{}: neither a g2o file nor a folder of .g2o files or robot*/measurements.csv", path.display())]
     NotAGraph { path: PathBuf },
     #[error("{}: {source}", path.display())]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
 }
 
 /// A graph of either dimension.
@@ -112,36 +90,26 @@ pub struct LoadedGraph {
 pub fn load(path: &Path) -> Result<LoadedGraph, LoadError> {
     if !path.exists() {
         let source = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder");
-        return Err(LoadError::Io {
-            path: path.to_path_buf(),
-            source,
-        });
+        return Err(LoadError::Io { path: path.to_path_buf(), source });
     }
     if path.is_file() {
         let g = G2oGraph::parse(&read_text(path)?).map_err(|e| e.in_file(path))?;
         return from_g2o(vec![(path.to_path_buf(), g)], path);
     }
     if !path.is_dir() {
-        return Err(LoadError::NotAGraph {
-            path: path.to_path_buf(),
-        });
+        return Err(LoadError::NotAGraph { path: path.to_path_buf() });
     }
     if kimera::is_folder(path) {
         return from_kimera(path);
     }
-    let entries = std::fs::read_dir(path).map_err(|source| LoadError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let entries = std::fs::read_dir(path).map_err(|source| LoadError::Io { path: path.to_path_buf(), source })?;
     let mut files: Vec<PathBuf> = entries
         .filter_map(|e| e.ok())
         .map(|e| e.path())
         .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "g2o"))
         .collect();
     if files.is_empty() {
-        return Err(LoadError::NotAGraph {
-            path: path.to_path_buf(),
-        });
+        return Err(LoadError::NotAGraph { path: path.to_path_buf() });
     }
     files.sort();
     let mut parts = Vec::with_capacity(files.len());
@@ -153,28 +121,15 @@ pub fn load(path: &Path) -> Result<LoadedGraph, LoadError> {
 }
 
 fn read_text(path: &Path) -> Result<String, LoadError> {
-    std::fs::read_to_string(path).map_err(|source| {
-        LoadError::G2o(G2oError::Io {
-            path: path.to_path_buf(),
-            source,
-        })
-    })
+    std::fs::read_to_string(path).map_err(|source| LoadError::G2o(G2oError::Io { path: path.to_path_buf(), source }))
 }
 
 fn line_error(file: &Path, line: usize, kind: LineError) -> LoadError {
-    LoadError::G2o(G2oError::Line {
-        file: Some(file.to_path_buf()),
-        line,
-        kind,
-    })
+    LoadError::G2o(G2oError::Line { file: Some(file.to_path_buf()), line, kind })
 }
 
 fn key_of(id: u64, file: &Path, line: usize) -> Result<NodeKey, LoadError> {
-    NodeKey::from_g2o_id(id).map_err(|source| LoadError::Key {
-        file: file.to_path_buf(),
-        line,
-        source,
-    })
+    NodeKey::from_g2o_id(id).map_err(|source| LoadError::Key { file: file.to_path_buf(), line, source })
 }
 
 /// Consecutive keyframes of one robot epoch.
@@ -190,44 +145,18 @@ struct Builder<P, const D: usize> {
 
 impl<P: GraphPose<D>, const D: usize> Builder<P, D> {
     fn new() -> Self {
-        Self {
-            graph: PoseGraph::new(),
-            ids: Vec::new(),
-            sources: Vec::new(),
-        }
+        Self { graph: PoseGraph::new(), ids: Vec::new(), sources: Vec::new() }
     }
 
-    fn node(
-        &mut self,
-        key: NodeKey,
-        id: u64,
-        pose: P,
-        file: &Path,
-        line: usize,
-    ) -> Result<(), LoadError> {
-        self.graph
-            .add_node(key, pose)
-            .map_err(|source| LoadError::Graph {
-                file: file.to_path_buf(),
-                line,
-                source,
-            })?;
+    fn node(&mut self, key: NodeKey, id: u64, pose: P, file: &Path, line: usize) -> Result<(), LoadError> {
+        self.graph.add_node(key, pose).map_err(|source| LoadError::Graph { file: file.to_path_buf(), line, source })?;
         self.ids.push(id);
         Ok(())
     }
 
     fn edge(&mut self, edge: Edge<P, D>, file: &Path, line: usize) -> Result<(), LoadError> {
-        self.graph
-            .add_edge(edge)
-            .map_err(|source| LoadError::Graph {
-                file: file.to_path_buf(),
-                line,
-                source,
-            })?;
-        self.sources.push(Source {
-            file: file.to_path_buf(),
-            line,
-        });
+        self.graph.add_edge(edge).map_err(|source| LoadError::Graph { file: file.to_path_buf(), line, source })?;
+        self.sources.push(Source { file: file.to_path_buf(), line });
         Ok(())
     }
 }
@@ -241,22 +170,12 @@ fn kind_name(m: &Measurement) -> &'static str {
 
 fn from_g2o(parts: Vec<(PathBuf, G2oGraph)>, path: &Path) -> Result<LoadedGraph, LoadError> {
     // The dimension is that of the first vertex or, in edge-only graphs, the first edge.
-    let first = parts.iter().find_map(|(_, g)| {
-        g.vertices
-            .first()
-            .map(|v| matches!(v.t_world_vertex, Pose::Se3(_)))
-    });
+    let first = parts.iter().find_map(|(_, g)| g.vertices.first().map(|v| matches!(v.t_world_vertex, Pose::Se3(_))));
     let first = first.or_else(|| {
-        parts.iter().find_map(|(_, g)| {
-            g.edges
-                .first()
-                .map(|e| matches!(e.measurement, Measurement::Se3 { .. }))
-        })
+        parts.iter().find_map(|(_, g)| g.edges.first().map(|e| matches!(e.measurement, Measurement::Se3 { .. })))
     });
     let Some(is_3d) = first else {
-        return Err(LoadError::Empty {
-            path: path.to_path_buf(),
-        });
+        return Err(LoadError::Empty { path: path.to_path_buf() });
     };
     if is_3d {
         let (graph, rest) = build_g2o::<Isometry3<f64>, 6>(
@@ -267,17 +186,11 @@ fn from_g2o(parts: Vec<(PathBuf, G2oGraph)>, path: &Path) -> Result<LoadedGraph,
                 Pose::Se2(_) => None,
             },
             |m| match m {
-                Measurement::Se3 {
-                    t_from_to,
-                    information,
-                } => Some((*t_from_to, *information)),
+                Measurement::Se3 { t_from_to, information } => Some((*t_from_to, *information)),
                 Measurement::Se2 { .. } => None,
             },
         )?;
-        Ok(LoadedGraph {
-            graph: AnyGraph::Se3(graph),
-            ..rest
-        })
+        Ok(LoadedGraph { graph: AnyGraph::Se3(graph), ..rest })
     } else {
         let (graph, rest) = build_g2o::<nalgebra::Isometry2<f64>, 3>(
             &parts,
@@ -287,17 +200,11 @@ fn from_g2o(parts: Vec<(PathBuf, G2oGraph)>, path: &Path) -> Result<LoadedGraph,
                 Pose::Se3(_) => None,
             },
             |m| match m {
-                Measurement::Se2 {
-                    t_from_to,
-                    information,
-                } => Some((*t_from_to, *information)),
+                Measurement::Se2 { t_from_to, information } => Some((*t_from_to, *information)),
                 Measurement::Se3 { .. } => None,
             },
         )?;
-        Ok(LoadedGraph {
-            graph: AnyGraph::Se2(graph),
-            ..rest
-        })
+        Ok(LoadedGraph { graph: AnyGraph::Se2(graph), ..rest })
     }
 }
 
@@ -315,17 +222,8 @@ fn build_g2o<P: GraphPose<D>, const D: usize>(
     for (f, (file, g)) in parts.iter().enumerate() {
         for v in &g.vertices {
             let Some(pose) = pose_of(&v.t_world_vertex) else {
-                let what = if is_3d {
-                    "an SE(2) vertex"
-                } else {
-                    "an SE(3) vertex"
-                };
-                return Err(LoadError::MixedDimensions {
-                    file: file.clone(),
-                    line: v.line,
-                    what,
-                    first,
-                });
+                let what = if is_3d { "an SE(2) vertex" } else { "an SE(3) vertex" };
+                return Err(LoadError::MixedDimensions { file: file.clone(), line: v.line, what, first });
             };
             if let Some(&(pf, pl)) = vertex_line.get(&v.id) {
                 // parse() already rejects duplicates within one file.
@@ -391,13 +289,11 @@ fn build_g2o<P: GraphPose<D>, const D: usize>(
             if !b.graph.contains(key) {
                 return Err(line_error(file, fx.line, LineError::Dangling(fx.id)));
             }
-            b.graph
-                .set_fixed(key, true)
-                .map_err(|source| LoadError::Graph {
-                    file: file.clone(),
-                    line: fx.line,
-                    source,
-                })?;
+            b.graph.set_fixed(key, true).map_err(|source| LoadError::Graph {
+                file: file.clone(),
+                line: fx.line,
+                source,
+            })?;
         }
     }
     if !had_vertices {
@@ -416,22 +312,12 @@ fn build_g2o<P: GraphPose<D>, const D: usize>(
 /// True the first time a measurement (ends and exact values) is seen across files.
 fn measurement_is_new(seen: &mut HashSet<(u64, u64, Vec<u64>)>, e: &g2o::Edge) -> bool {
     let values: Vec<f64> = match &e.measurement {
-        Measurement::Se2 {
-            t_from_to,
-            information,
-        } => {
-            let mut v = vec![
-                t_from_to.translation.x,
-                t_from_to.translation.y,
-                t_from_to.rotation.angle(),
-            ];
+        Measurement::Se2 { t_from_to, information } => {
+            let mut v = vec![t_from_to.translation.x, t_from_to.translation.y, t_from_to.rotation.angle()];
             v.extend(information.iter());
             v
         }
-        Measurement::Se3 {
-            t_from_to,
-            information,
-        } => {
+        Measurement::Se3 { t_from_to, information } => {
             let q = t_from_to.rotation.quaternion();
             let t = &t_from_to.translation;
             let mut v = vec![t.x, t.y, t.z, q.i, q.j, q.k, q.w];
@@ -447,10 +333,7 @@ fn from_kimera(dir: &Path) -> Result<LoadedGraph, LoadError> {
     let mut keys: Vec<(NodeKey, &Path, usize)> = Vec::new();
     let mut seen = HashSet::new();
     for m in &measurements {
-        for key in [
-            NodeKey::new(m.robot_src, 0, m.pose_src),
-            NodeKey::new(m.robot_dst, 0, m.pose_dst),
-        ] {
+        for key in [NodeKey::new(m.robot_src, 0, m.pose_src), NodeKey::new(m.robot_dst, 0, m.pose_dst)] {
             if seen.insert(key) {
                 keys.push((key, &m.path, m.line));
             }
@@ -459,11 +342,7 @@ fn from_kimera(dir: &Path) -> Result<LoadedGraph, LoadError> {
     keys.sort_by_key(|k| k.0);
     let mut b = Builder::<Isometry3<f64>, 6>::new();
     for (key, file, line) in keys {
-        let id = key.to_g2o_id().map_err(|source| LoadError::Key {
-            file: file.to_path_buf(),
-            line,
-            source,
-        })?;
+        let id = key.to_g2o_id().map_err(|source| LoadError::Key { file: file.to_path_buf(), line, source })?;
         b.node(key, id, Isometry3::identity(), file, line)?;
     }
     for m in &measurements {
@@ -511,26 +390,14 @@ impl LoadedGraph {
         measurement: impl Fn(&Edge<P, D>) -> Measurement,
     ) {
         for (i, p) in g.poses().iter().enumerate() {
-            out.vertices.push(g2o::Vertex {
-                id: self.ids[i],
-                t_world_vertex: pose(*p),
-                line: 0,
-            });
+            out.vertices.push(g2o::Vertex { id: self.ids[i], t_world_vertex: pose(*p), line: 0 });
             if g.is_fixed(i) {
-                out.fixed.push(g2o::Fixed {
-                    id: self.ids[i],
-                    line: 0,
-                });
+                out.fixed.push(g2o::Fixed { id: self.ids[i], line: 0 });
             }
         }
         for (k, e) in g.edges().iter().enumerate() {
             let (i, j) = g.edge_ends(k);
-            out.edges.push(g2o::Edge {
-                from: self.ids[i],
-                to: self.ids[j],
-                measurement: measurement(e),
-                line: 0,
-            });
+            out.edges.push(g2o::Edge { from: self.ids[i], to: self.ids[j], measurement: measurement(e), line: 0 });
         }
     }
 

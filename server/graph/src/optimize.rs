@@ -34,10 +34,7 @@ pub enum Damping {
 
 impl Default for Damping {
     fn default() -> Self {
-        Damping::Identity {
-            initial: 1e-5,
-            factor: 10.0,
-        }
+        Damping::Identity { initial: 1e-5, factor: 10.0 }
     }
 }
 
@@ -154,11 +151,7 @@ const HESSIAN_WEIGHT_FLOOR: f64 = 1e-6;
 
 impl<const D: usize> Optimizer<D> {
     pub fn new(options: OptimizerOptions) -> Self {
-        Self {
-            options,
-            system: None,
-            analyses: 0,
-        }
+        Self { options, system: None, analyses: 0 }
     }
 
     /// Number of times the symbolic factorisation has been computed by this optimiser.
@@ -172,10 +165,7 @@ impl<const D: usize> Optimizer<D> {
     }
 
     /// Optimises the graph's poses in place, starting from the current poses.
-    pub fn optimize<P: GraphPose<D>>(
-        &mut self,
-        graph: &mut PoseGraph<P, D>,
-    ) -> Result<Report, GraphError> {
+    pub fn optimize<P: GraphPose<D>>(&mut self, graph: &mut PoseGraph<P, D>) -> Result<Report, GraphError> {
         self.optimize_weighted(graph, None)
     }
 
@@ -198,8 +188,7 @@ impl<const D: usize> Optimizer<D> {
                 break;
             };
             let converged = step.termination == Termination::Converged
-                || step.initial_cost - step.final_cost
-                    <= self.options.relative_decrease * step.initial_cost;
+                || step.initial_cost - step.final_cost <= self.options.relative_decrease * step.initial_cost;
             let r = match total.as_mut() {
                 Some(r) => {
                     r.iterations += 1;
@@ -277,19 +266,18 @@ impl<const D: usize> Optimizer<D> {
         let mut g_old = vec![0.0; n];
         let mut g_ext = nalgebra::DVector::<f64>::zeros(m);
         let mut h_ext = nalgebra::DMatrix::<f64>::zeros(m, m);
-        let mut add_g =
-            |v: usize, g: &SVector<f64, D>, sign: f64, g_ext: &mut nalgebra::DVector<f64>| {
-                if v >= n_old {
-                    let b = block_of[&v] * D;
-                    for r in 0..D {
-                        g_ext[b + r] += sign * g[r];
-                    }
-                } else if let Some(var) = system.var(v) {
-                    for r in 0..D {
-                        g_old[var * D + r] += sign * g[r];
-                    }
+        let mut add_g = |v: usize, g: &SVector<f64, D>, sign: f64, g_ext: &mut nalgebra::DVector<f64>| {
+            if v >= n_old {
+                let b = block_of[&v] * D;
+                for r in 0..D {
+                    g_ext[b + r] += sign * g[r];
                 }
-            };
+            } else if let Some(var) = system.var(v) {
+                for r in 0..D {
+                    g_old[var * D + r] += sign * g[r];
+                }
+            }
+        };
         let mut initial_cost = 0.0;
         for (k, edge) in graph.edges().iter().enumerate() {
             let (i, j) = graph.ends[k];
@@ -333,8 +321,7 @@ impl<const D: usize> Optimizer<D> {
                 let p = system.interface_product(interface[a], interface[b]);
                 kmat.fixed_view_mut::<D, D>(a * D, b * D).copy_from(&p);
                 if b != a {
-                    kmat.fixed_view_mut::<D, D>(b * D, a * D)
-                        .copy_from(&p.transpose());
+                    kmat.fixed_view_mut::<D, D>(b * D, a * D).copy_from(&p.transpose());
                 }
             }
         }
@@ -342,14 +329,10 @@ impl<const D: usize> Optimizer<D> {
         let a_blk = h_ext.view((0, 0), (mi, mi)).into_owned();
         let b_blk = h_ext.view((0, mi), (mi, m - mi)).into_owned();
         let mut lhs = nalgebra::DMatrix::<f64>::zeros(m, m);
-        lhs.view_mut((0, 0), (mi, mi))
-            .copy_from(&(nalgebra::DMatrix::<f64>::identity(mi, mi) + &kmat * &a_blk));
-        lhs.view_mut((0, mi), (mi, m - mi))
-            .copy_from(&(&kmat * &b_blk));
-        lhs.view_mut((mi, 0), (m - mi, mi))
-            .copy_from(&b_blk.transpose());
-        lhs.view_mut((mi, mi), (m - mi, m - mi))
-            .copy_from(&h_ext.view((mi, mi), (m - mi, m - mi)));
+        lhs.view_mut((0, 0), (mi, mi)).copy_from(&(nalgebra::DMatrix::<f64>::identity(mi, mi) + &kmat * &a_blk));
+        lhs.view_mut((0, mi), (mi, m - mi)).copy_from(&(&kmat * &b_blk));
+        lhs.view_mut((mi, 0), (m - mi, mi)).copy_from(&b_blk.transpose());
+        lhs.view_mut((mi, mi), (m - mi, m - mi)).copy_from(&h_ext.view((mi, mi), (m - mi, m - mi)));
         let mut rhs = nalgebra::DVector::<f64>::zeros(m);
         for (a, &v) in interface.iter().enumerate() {
             let py = system.interface(v).dot_dense(&u);
@@ -392,9 +375,7 @@ impl<const D: usize> Optimizer<D> {
                     let b = block_of[&v] * D;
                     pose.retract(&SVector::<f64, D>::from_fn(|r, _| sol[b + r]))
                 } else if let Some(var) = system.var(v) {
-                    pose.retract(&SVector::<f64, D>::from_column_slice(
-                        &d_old[var * D..(var + 1) * D],
-                    ))
+                    pose.retract(&SVector::<f64, D>::from_column_slice(&d_old[var * D..(var + 1) * D]))
                 } else {
                     *pose
                 }
@@ -461,14 +442,8 @@ impl<const D: usize> Optimizer<D> {
             None => vec![true; graph.num_edges()],
         };
         let fixed = graph.gauge_fixed_over(Some(&active));
-        let rebuilt = LinearSystem::update(
-            &mut self.system,
-            &graph.ends,
-            active,
-            fixed,
-            graph.revision(),
-            opts.threads,
-        )?;
+        let rebuilt =
+            LinearSystem::update(&mut self.system, &graph.ends, active, fixed, graph.revision(), opts.threads)?;
         self.analyses += usize::from(rebuilt);
         let system = self.system.as_mut().expect("system was just built");
         let initial_cost = cost_at(graph, &graph.poses, opts.error_model, weights);
@@ -557,9 +532,7 @@ impl<const D: usize> Optimizer<D> {
                 };
                 let Some((new_cost, actual, max_step)) = step else {
                     report.rejected_steps += 1;
-                    if opts.method == Method::GaussNewton
-                        || !raise(opts.damping, &mut lambda, &mut nu)
-                    {
+                    if opts.method == Method::GaussNewton || !raise(opts.damping, &mut lambda, &mut nu) {
                         report.termination = Termination::NoDecrease;
                         break 'outer;
                     }
@@ -654,9 +627,7 @@ mod tests {
     use super::*;
     use crate::graph::{Edge, PoseGraph2, PoseGraph3};
     use crate::key::NodeKey;
-    use nalgebra::{
-        Isometry2, Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector2, Vector3,
-    };
+    use nalgebra::{Isometry2, Isometry3, Matrix3, Matrix6, Translation3, UnitQuaternion, Vector2, Vector3};
 
     fn k(seq: u64) -> NodeKey {
         NodeKey::new(0, 0, seq)
@@ -679,13 +650,7 @@ mod tests {
             truth *= step;
         }
         for i in 0..4 {
-            g.add_edge(Edge::new(
-                k(i),
-                k((i + 1) % 4),
-                step,
-                Matrix6::identity() * 100.0,
-            ))
-            .unwrap();
+            g.add_edge(Edge::new(k(i), k((i + 1) % 4), step, Matrix6::identity() * 100.0)).unwrap();
         }
         g
     }
@@ -694,28 +659,17 @@ mod tests {
     fn consistent_loop_converges_to_zero_cost_with_every_method_damping_and_model() {
         let methods = [
             (Method::LevenbergMarquardt, Damping::default()),
-            (
-                Method::LevenbergMarquardt,
-                Damping::Diagonal { initial: 1e-4 },
-            ),
+            (Method::LevenbergMarquardt, Damping::Diagonal { initial: 1e-4 }),
             (Method::GaussNewton, Damping::default()),
         ];
         for (method, damping) in methods {
             for model in [ErrorModel::Geodesic, ErrorModel::G2o] {
                 let mut g = square3();
-                let opts = OptimizerOptions {
-                    method,
-                    damping,
-                    error_model: model,
-                    ..Default::default()
-                };
+                let opts = OptimizerOptions { method, damping, error_model: model, ..Default::default() };
                 let mut opt = Optimizer::new(opts);
                 let r = opt.optimize(&mut g).unwrap();
                 assert!(r.initial_cost > 1.0);
-                assert!(
-                    r.final_cost < 1e-12,
-                    "{method:?} {damping:?} {model:?}: {r:?}"
-                );
+                assert!(r.final_cost < 1e-12, "{method:?} {damping:?} {model:?}: {r:?}");
                 assert_eq!(r.termination, Termination::Converged);
                 // The gauge node (smallest key) did not move.
                 assert_eq!(*g.pose(k(0)).unwrap(), square3().poses()[0]);
@@ -734,8 +688,7 @@ mod tests {
             Translation3::new(1.05, 0.0, 0.0),
             UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, std::f64::consts::FRAC_PI_2)),
         );
-        g.add_edge(Edge::new(k(1), k(2), z, Matrix6::identity() * 100.0))
-            .unwrap();
+        g.add_edge(Edge::new(k(1), k(2), z, Matrix6::identity() * 100.0)).unwrap();
         let r2 = opt.optimize(&mut g).unwrap();
         assert!(!r2.symbolic_analysis);
         assert_eq!(opt.symbolic_analyses(), 1);
@@ -743,8 +696,7 @@ mod tests {
         // A new node changes the pattern; the optimum of the old part is the warm start.
         let p3 = *g.pose(k(3)).unwrap();
         g.add_node(k(4), p3).unwrap();
-        g.add_edge(Edge::new(k(3), k(4), z, Matrix6::identity() * 100.0))
-            .unwrap();
+        g.add_edge(Edge::new(k(3), k(4), z, Matrix6::identity() * 100.0)).unwrap();
         let r3 = opt.optimize(&mut g).unwrap();
         assert!(r3.symbolic_analysis);
         assert_eq!(opt.symbolic_analyses(), 2);
@@ -758,19 +710,9 @@ mod tests {
         for (robot, offset) in [(0u32, 0.0), (1, 10.0)] {
             for s in 0..5u64 {
                 let key = NodeKey::new(robot, 0, s);
-                g.add_node(
-                    key,
-                    Isometry2::new(Vector2::new(offset + s as f64 * 1.1, 0.3), 0.0),
-                )
-                .unwrap();
+                g.add_node(key, Isometry2::new(Vector2::new(offset + s as f64 * 1.1, 0.3), 0.0)).unwrap();
                 if s > 0 {
-                    g.add_edge(Edge::new(
-                        NodeKey::new(robot, 0, s - 1),
-                        key,
-                        z,
-                        Matrix3::identity(),
-                    ))
-                    .unwrap();
+                    g.add_edge(Edge::new(NodeKey::new(robot, 0, s - 1), key, z, Matrix3::identity())).unwrap();
                 }
             }
         }

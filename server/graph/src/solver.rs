@@ -85,11 +85,7 @@ pub(crate) struct SparseColumns<const D: usize> {
 }
 
 fn parallelism(threads: usize) -> Par {
-    if threads <= 1 {
-        Par::Seq
-    } else {
-        Par::rayon(threads)
-    }
+    if threads <= 1 { Par::Seq } else { Par::rayon(threads) }
 }
 
 /// Node-index pairs joined by an active edge with both ends free, sorted and unique.
@@ -162,24 +158,14 @@ impl<const D: usize> LinearSystem<D> {
         let mut perm = vec![0usize; n_vars];
         let mut perm_inv = vec![0usize; n_vars];
         if n_vars > 0 {
-            let block =
-                SymbolicSparseColMatRef::new_checked(n_vars, n_vars, &b_col_ptr, None, &b_row_idx);
+            let block = SymbolicSparseColMatRef::new_checked(n_vars, n_vars, &b_col_ptr, None, &b_row_idx);
             let mut mem = MemBuffer::try_new(amd::order_scratch::<usize>(n_vars, b_row_idx.len()))
                 .map_err(|_| GraphError::LinearSolver("out of memory for the ordering".into()))?;
-            amd::order(
-                &mut perm,
-                &mut perm_inv,
-                block,
-                amd::Control::default(),
-                MemStack::new(&mut mem),
-            )
-            .map_err(|e| GraphError::LinearSolver(format!("ordering failed: {e:?}")))?;
+            amd::order(&mut perm, &mut perm_inv, block, amd::Control::default(), MemStack::new(&mut mem))
+                .map_err(|e| GraphError::LinearSolver(format!("ordering failed: {e:?}")))?;
         }
         // perm[new] = old, so the block of natural variable v goes to position perm_inv[v].
-        let var_of_node: Vec<usize> = natural
-            .iter()
-            .map(|&v| if v == NONE { NONE } else { perm_inv[v] })
-            .collect();
+        let var_of_node: Vec<usize> = natural.iter().map(|&v| if v == NONE { NONE } else { perm_inv[v] }).collect();
 
         // Lower-triangle neighbours (larger ordered index) of every block column.
         let mut below: Vec<Vec<usize>> = vec![Vec::new(); n_vars];
@@ -268,11 +254,7 @@ impl<const D: usize> LinearSystem<D> {
             .zip(&self.active)
             .map(|(&(i, j), &active)| {
                 if !active {
-                    return EdgeSlot {
-                        var_i: NONE,
-                        var_j: NONE,
-                        off_pos: NONE,
-                    };
+                    return EdgeSlot { var_i: NONE, var_j: NONE, off_pos: NONE };
                 }
                 let (var_i, var_j) = (self.var_of_node[i], self.var_of_node[j]);
                 let off_pos = if var_i == NONE || var_j == NONE {
@@ -281,11 +263,7 @@ impl<const D: usize> LinearSystem<D> {
                     let (a, b) = (var_i.min(var_j), var_i.max(var_j));
                     below[a].binary_search(&b).expect("pair is in the pattern")
                 };
-                EdgeSlot {
-                    var_i,
-                    var_j,
-                    off_pos,
-                }
+                EdgeSlot { var_i, var_j, off_pos }
             })
             .collect();
     }
@@ -413,11 +391,7 @@ impl<const D: usize> LinearSystem<D> {
         for (k, &s) in self.diag_slots.iter().enumerate() {
             let h = self.values[s];
             self.diagonal[k] = h;
-            self.damping[k] = if relative {
-                lambda * h.clamp(1e-6, 1e32)
-            } else {
-                lambda
-            };
+            self.damping[k] = if relative { lambda * h.clamp(1e-6, 1e32) } else { lambda };
             self.values[s] = h + self.damping[k];
         }
         let matrix = SparseColMatRef::new(self.pattern.as_ref(), &self.values);
@@ -504,9 +478,7 @@ impl<const D: usize> LinearSystem<D> {
             let (b, e) = (sym.supernode_begin()[s], sym.supernode_end()[s]);
             of[b..e].fill(s);
         }
-        let parent = (0..ns)
-            .map(|s| sym.supernode(s).pattern().first().map_or(NONE, |&r| of[r]))
-            .collect();
+        let parent = (0..ns).map(|s| sym.supernode(s).pattern().first().map_or(NONE, |&r| of[r])).collect();
         self.supernode_of = of;
         self.supernode_parent = parent;
     }
@@ -514,9 +486,7 @@ impl<const D: usize> LinearSystem<D> {
     fn factor_ref(&self) -> Result<SupernodalLltRef<'_, usize, f64>, GraphError> {
         match (self.factored, self.supernodal()) {
             (Some(_), Some(sym)) => Ok(SupernodalLltRef::new(sym, &self.l_values)),
-            _ => Err(GraphError::LinearSolver(
-                "no supernodal factorisation is held".into(),
-            )),
+            _ => Err(GraphError::LinearSolver("no supernodal factorisation is held".into())),
         }
     }
 
@@ -542,12 +512,7 @@ impl<const D: usize> LinearSystem<D> {
             if forward {
                 factor.l_solve_with_conj(Conj::No, rhs, self.par, MemStack::new(&mut mem));
             } else {
-                factor.l_transpose_solve_with_conj(
-                    Conj::No,
-                    rhs,
-                    self.par,
-                    MemStack::new(&mut mem),
-                );
+                factor.l_transpose_solve_with_conj(Conj::No, rhs, self.par, MemStack::new(&mut mem));
             }
         });
         self.mem = mem;
@@ -555,16 +520,11 @@ impl<const D: usize> LinearSystem<D> {
     }
 
     /// `L^-1 E_v` for a free node `v`, computed once per factor.
-    pub(crate) fn interface_column(
-        &mut self,
-        node: usize,
-    ) -> Result<&SparseColumns<D>, GraphError> {
+    pub(crate) fn interface_column(&mut self, node: usize) -> Result<&SparseColumns<D>, GraphError> {
         if !self.interface.contains_key(&node) {
             let var = self.var_of_node[node];
             if var == NONE {
-                return Err(GraphError::LinearSolver(
-                    "interface node is not free".into(),
-                ));
+                return Err(GraphError::LinearSolver("interface node is not free".into()));
             }
             let columns = self.forward_unit(var)?;
             self.interface.insert(node, columns);
@@ -613,9 +573,11 @@ impl<const D: usize> LinearSystem<D> {
             let vals = &self.l_values[col_ptr_for_val[s]..col_ptr_for_val[s + 1]];
             targets.clear();
             for &row in pattern {
-                targets.push(*row_of.get(&row).ok_or_else(|| {
-                    GraphError::LinearSolver("supernodal path is not closed".into())
-                })?);
+                targets.push(
+                    *row_of
+                        .get(&row)
+                        .ok_or_else(|| GraphError::LinearSolver("supernodal path is not closed".into()))?,
+                );
             }
             let base = offsets[i] / D;
             for k in 0..w {
@@ -651,11 +613,7 @@ impl<const D: usize> LinearSystem<D> {
                 }
             }
         }
-        Ok(SparseColumns {
-            supernodes,
-            offsets,
-            values,
-        })
+        Ok(SparseColumns { supernodes, offsets, values })
     }
 
     /// `X_a^T X_b` for two interface nodes (their columns computed), cached per factor.
@@ -716,11 +674,8 @@ impl<const D: usize> SparseColumns<D> {
         for (i, &(_, b, w)) in self.supernodes.iter().enumerate() {
             let o = self.offsets[i];
             for c in 0..D {
-                out[c] += self.values[o + c * w..o + (c + 1) * w]
-                    .iter()
-                    .zip(&u[b..b + w])
-                    .map(|(p, q)| p * q)
-                    .sum::<f64>();
+                out[c] +=
+                    self.values[o + c * w..o + (c + 1) * w].iter().zip(&u[b..b + w]).map(|(p, q)| p * q).sum::<f64>();
             }
         }
         out
@@ -732,10 +687,7 @@ impl<const D: usize> SparseColumns<D> {
             let o = self.offsets[i];
             for c in 0..D {
                 let wc = w[c];
-                for (dst, v) in u[b..b + width]
-                    .iter_mut()
-                    .zip(&self.values[o + c * width..o + (c + 1) * width])
-                {
+                for (dst, v) in u[b..b + width].iter_mut().zip(&self.values[o + c * width..o + (c + 1) * width]) {
                     *dst += wc * v;
                 }
             }

@@ -39,14 +39,8 @@ fn walk(n: usize, seed: u64) -> Walk {
             )
         })
         .collect();
-    let odometry = (1..n)
-        .map(|i| truth[i - 1].inv_mul(&truth[i]) * noise(&mut rng, 0.05, 0.01))
-        .collect();
-    Walk {
-        truth,
-        odometry,
-        rng,
-    }
+    let odometry = (1..n).map(|i| truth[i - 1].inv_mul(&truth[i]) * noise(&mut rng, 0.05, 0.01)).collect();
+    Walk { truth, odometry, rng }
 }
 
 fn info(t: f64, r: f64) -> Matrix6<f64> {
@@ -62,32 +56,17 @@ fn info(t: f64, r: f64) -> Matrix6<f64> {
 
 /// Adds node `i` (dead-reckoned from node `i - 1`), its odometry edge and loops to the previous lap.
 fn add_pose(g: &mut PoseGraph3, w: &mut Walk, i: usize) {
-    let initial = if i == 0 {
-        w.truth[0]
-    } else {
-        g.poses()[i - 1] * w.odometry[i - 1]
-    };
+    let initial = if i == 0 { w.truth[0] } else { g.poses()[i - 1] * w.odometry[i - 1] };
     g.add_node(key(i as u64), initial).unwrap();
     if i > 0 {
-        let mut e = Edge::new(
-            key(i as u64 - 1),
-            key(i as u64),
-            w.odometry[i - 1],
-            info(0.05, 0.01),
-        );
+        let mut e = Edge::new(key(i as u64 - 1), key(i as u64), w.odometry[i - 1], info(0.05, 0.01));
         e.known_inlier = true;
         g.add_edge(e).unwrap();
     }
     if i >= PER_LAP {
         for j in [i - PER_LAP, i - PER_LAP + 1] {
             let z = w.truth[i].inv_mul(&w.truth[j]) * noise(&mut w.rng, 0.02, 0.005);
-            g.add_edge(Edge::new(
-                key(i as u64),
-                key(j as u64),
-                z,
-                info(0.02, 0.005),
-            ))
-            .unwrap();
+            g.add_edge(Edge::new(key(i as u64), key(j as u64), z, info(0.02, 0.005))).unwrap();
         }
     }
 }
@@ -104,9 +83,7 @@ fn first_poses(w: &mut Walk, count: usize) -> PoseGraph3 {
 /// The graph at its optimum, by a batch Levenberg-Marquardt solve from scratch.
 fn batch_optimum(g: &PoseGraph3) -> (PoseGraph3, f64) {
     let mut batch = g.clone();
-    let r = Optimizer::new(OptimizerOptions::default())
-        .optimize(&mut batch)
-        .unwrap();
+    let r = Optimizer::new(OptimizerOptions::default()).optimize(&mut batch).unwrap();
     (batch, r.final_cost)
 }
 
@@ -122,29 +99,18 @@ fn max_pose_difference(a: &PoseGraph3, b: &PoseGraph3) -> f64 {
 }
 
 fn gauss_newton_once() -> OptimizerOptions {
-    OptimizerOptions {
-        method: Method::GaussNewton,
-        max_iterations: 1,
-        ..Default::default()
-    }
+    OptimizerOptions { method: Method::GaussNewton, max_iterations: 1, ..Default::default() }
 }
 
 fn extending(max_extension: usize, max_iterations: usize) -> OptimizerOptions {
-    OptimizerOptions {
-        max_extension,
-        max_iterations,
-        ..Default::default()
-    }
+    OptimizerOptions { max_extension, max_iterations, ..Default::default() }
 }
 
 #[test]
 fn extended_step_is_the_exact_gauss_newton_step_when_the_factor_is_exact() {
     let mut w = walk(70, 1);
     let mut g = first_poses(&mut w, 55);
-    let mut opt = Optimizer::new(OptimizerOptions {
-        max_extension: 64,
-        ..gauss_newton_once()
-    });
+    let mut opt = Optimizer::new(OptimizerOptions { max_extension: 64, ..gauss_newton_once() });
     // A factorisation at x0: one Gauss-Newton step, then back to x0 so that the held factor is H(x0).
     let x0: Vec<Isometry3<f64>> = g.poses().to_vec();
     opt.optimize(&mut g).unwrap();
@@ -158,9 +124,7 @@ fn extended_step_is_the_exact_gauss_newton_step_when_the_factor_is_exact() {
     let r = opt.optimize(&mut g).unwrap();
     assert!(r.extended, "{r:?}");
     assert!(!r.symbolic_analysis);
-    let r_exact = Optimizer::new(gauss_newton_once())
-        .optimize(&mut exact)
-        .unwrap();
+    let r_exact = Optimizer::new(gauss_newton_once()).optimize(&mut exact).unwrap();
     assert!(!r_exact.extended);
     let diff = max_pose_difference(&g, &exact);
     assert!(diff < 1e-9, "extended and exact steps differ by {diff}");
@@ -196,16 +160,10 @@ fn repeated_extended_steps_reach_the_batch_optimum() {
     }
     let (batch, batch_cost) = batch_optimum(&g);
     let cost = Optimizer::new(OptimizerOptions::default()).cost(&g, None);
-    assert!(
-        (cost - batch_cost).abs() <= 1e-6 * batch_cost,
-        "incremental {cost} vs batch {batch_cost}"
-    );
+    assert!((cost - batch_cost).abs() <= 1e-6 * batch_cost, "incremental {cost} vs batch {batch_cost}");
     assert!(max_pose_difference(&g, &batch) < 1e-4);
     // Most calls with loops ran on the held factor; the extension limit forced a factorisation.
-    assert!(
-        extended >= 3 * factorised,
-        "{extended} extended, {factorised} factorised"
-    );
+    assert!(extended >= 3 * factorised, "{extended} extended, {factorised} factorised");
     assert!(factorised >= 1, "{factorised} factorisations");
 }
 
@@ -226,8 +184,7 @@ fn falls_back_to_a_factorisation_when_the_extension_cannot_apply() {
     assert!(!r.extended && r.symbolic_analysis);
     opt.options.max_extension = 64;
     // A node of a second robot with no edge is its own component, held by a new gauge.
-    g.add_node(NodeKey::new(1, 0, 0), Isometry3::identity())
-        .unwrap();
+    g.add_node(NodeKey::new(1, 0, 0), Isometry3::identity()).unwrap();
     let r = opt.optimize(&mut g).unwrap();
     assert!(!r.extended, "{r:?}");
 }
@@ -252,9 +209,7 @@ fn gnc_over_the_new_edges_runs_on_the_held_factor_and_rejects_a_false_loop() {
         UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, 0.7)),
     );
     let z = w.truth[59].inv_mul(&w.truth[10]) * off;
-    let bad = g
-        .add_edge(Edge::new(key(59), key(10), z, info(0.02, 0.005)))
-        .unwrap();
+    let bad = g.add_edge(Edge::new(key(59), key(10), z, info(0.02, 0.005))).unwrap();
     let r = opt.optimize_gnc(&mut g, &GncOptions::default()).unwrap();
     assert_eq!(r.rejected, vec![bad]);
     assert!(r.initial.extended && r.last.extended, "{r:?}");
@@ -269,8 +224,5 @@ fn gnc_over_the_new_edges_runs_on_the_held_factor_and_rejects_a_false_loop() {
     // The result is the optimum without the false loop.
     let (batch, _) = batch_optimum(&clean);
     let diff = max_pose_difference(&g, &batch);
-    assert!(
-        diff < 1e-3,
-        "{diff} from the optimum without the false loop"
-    );
+    assert!(diff < 1e-3, "{diff} from the optimum without the false loop");
 }

@@ -62,22 +62,9 @@ fn bench(c: &mut Criterion) {
     let (cd, cp, cn) = view(&b.keyframes[10].1);
     c.bench_function("verify_pair", |bch| {
         bch.iter(|| {
-            let q = View {
-                descriptors: &qd,
-                points: &qp,
-                nodes: Some(&qn),
-            };
-            let cv = View {
-                descriptors: &cd,
-                points: &cp,
-                nodes: Some(&cn),
-            };
-            black_box(verify(
-                &q,
-                &[(nalgebra::Isometry3::identity(), cv)],
-                &VerifyConfig::default(),
-                1,
-            ))
+            let q = View { descriptors: &qd, points: &qp, nodes: Some(&qn) };
+            let cv = View { descriptors: &cd, points: &cp, nodes: Some(&cn) };
+            black_box(verify(&q, &[(nalgebra::Isometry3::identity(), cv)], &VerifyConfig::default(), 1))
         })
     });
 
@@ -109,9 +96,7 @@ fn bench(c: &mut Criterion) {
         m.add_keyframe(&runs[r].robot, *id, kf).unwrap();
     }
     m.optimise().unwrap();
-    c.bench_function("snapshot_two_robots", |bch| {
-        bch.iter(|| black_box(m.snapshot()))
-    });
+    c.bench_function("snapshot_two_robots", |bch| bch.iter(|| black_box(m.snapshot())));
 }
 
 criterion_group! {

@@ -20,38 +20,21 @@ use af_common::protocol::log::LogWriter;
 use af_common::tum::{Trajectory, write_tum};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let out = PathBuf::from(
-        std::env::args()
-            .nth(1)
-            .ok_or("usage: synthetic_fleet_logs OUT_DIR")?,
-    );
+    let out = PathBuf::from(std::env::args().nth(1).ok_or("usage: synthetic_fleet_logs OUT_DIR")?);
     std::fs::create_dir_all(&out)?;
     let runs = common::aliasing_fleet(0);
     let mut fleet = String::from("name = \"synthetic\"\nknown_starts = true\n");
     for run in &runs {
         let robot = &run.robot;
-        let mut log = LogWriter::create(
-            &out.join(format!("{robot}.afkl")),
-            robot,
-            &run.hello,
-            &Limits::default(),
-        )?;
+        let mut log = LogWriter::create(&out.join(format!("{robot}.afkl")), robot, &run.hello, &Limits::default())?;
         for (id, kf) in &run.keyframes {
             log.append(*id, kf)?;
         }
         log.finish()?;
         let stamps: Vec<f64> = run.keyframes.iter().map(|(_, kf)| kf.stamp).collect();
-        write_tum(
-            out.join(format!("{robot}_gt.txt")),
-            &Trajectory::from_parts(stamps, run.gt.clone())?,
-        )?;
+        write_tum(out.join(format!("{robot}_gt.txt")), &Trajectory::from_parts(stamps, run.gt.clone())?)?;
         let start = PoseConfig::from_isometry(&run.gt[0]);
-        let list = |v: &[f64]| {
-            v.iter()
-                .map(|x| format!("{x:.12}"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
+        let list = |v: &[f64]| v.iter().map(|x| format!("{x:.12}")).collect::<Vec<_>>().join(", ");
         fleet.push_str(&format!(
             "\n[[robot]]\nid = \"{robot}\"\ntype = \"spark\"\nfootprint = {{ size = [0.5, 0.4, 0.8] }}\nstart = {{ translation = [{}], rotation = [{}] }}\n",
             list(&start.translation),

@@ -79,13 +79,7 @@ pub struct BenchParams {
 
 impl Default for BenchParams {
     fn default() -> Self {
-        Self {
-            keyframes: 5000,
-            seed: 1,
-            robots: 4,
-            queries: 200,
-            repetitions: 20,
-        }
+        Self { keyframes: 5000, seed: 1, robots: 4, queries: 200, repetitions: 20 }
     }
 }
 
@@ -105,11 +99,7 @@ impl Timing {
         ms.sort_by(f64::total_cmp);
         let n = ms.len();
         let p95 = ms[((0.95 * n as f64).ceil() as usize).clamp(1, n) - 1];
-        Timing {
-            mean_ms: ms.iter().sum::<f64>() / n as f64,
-            p95_ms: p95,
-            samples: n,
-        }
+        Timing { mean_ms: ms.iter().sum::<f64>() / n as f64, p95_ms: p95, samples: n }
     }
 }
 
@@ -245,11 +235,7 @@ fn walk(nodes: i64, count: usize, rng: &mut ChaCha8Rng) -> Vec<Isometry3<f64>> {
 }
 
 /// Features with a point: descriptors, points and vocabulary nodes, as the mapper keeps them.
-fn view_parts(
-    kf: &Keyframe,
-    vocab: &Vocabulary,
-    level: usize,
-) -> (Vec<Descriptor>, Vec<Vector3<f64>>, Vec<u32>) {
+fn view_parts(kf: &Keyframe, vocab: &Vocabulary, level: usize) -> (Vec<Descriptor>, Vec<Vector3<f64>>, Vec<u32>) {
     let all: Vec<Descriptor> = kf.features.iter().map(|f| f.descriptor).collect();
     let (_, all_nodes) = vocab.transform_with_nodes(&all, level);
     let (mut d, mut p, mut n) = (Vec::new(), Vec::new(), Vec::new());
@@ -267,18 +253,9 @@ fn view_parts(
 }
 
 /// Builds the map and measures (see the module docs). `progress` receives a line now and then.
-pub fn run(
-    params: &BenchParams,
-    progress: &mut dyn FnMut(&str),
-) -> Result<BenchResult, BenchError> {
-    if params.keyframes < 100
-        || params.robots == 0
-        || params.queries == 0
-        || params.repetitions == 0
-    {
-        return Err(BenchError::Params(
-            "need at least 100 keyframes, one robot, one query and one repetition".into(),
-        ));
+pub fn run(params: &BenchParams, progress: &mut dyn FnMut(&str)) -> Result<BenchResult, BenchError> {
+    if params.keyframes < 100 || params.robots == 0 || params.queries == 0 || params.repetitions == 0 {
+        return Err(BenchError::Params("need at least 100 keyframes, one robot, one query and one repetition".into()));
     }
     let build_start = Instant::now();
     let build_cpu = thread_cpu_ns();
@@ -290,32 +267,16 @@ pub fn run(
     let (lo, hi) = ([-4.0, -4.0, 0.0], [extent + 4.0, extent + 4.0, 2.5]);
     let volume = (hi[0] - lo[0]) * (hi[1] - lo[1]) * (hi[2] - lo[2]);
     let world = synthetic::world(params.seed, lo, hi, (volume * 24.0) as usize, None);
-    let noise = Noise {
-        odom_rotation: 0.2f64.to_radians(),
-        ..Noise::default()
-    };
+    let noise = Noise { odom_rotation: 0.2f64.to_radians(), ..Noise::default() };
     // Robot 0 walks on after the measured map (the incremental optimisations); robot "query" is never fed.
     let per_robot = params.keyframes / params.robots;
     let tail = 20 * params.repetitions.max(10);
     let mut runs: Vec<Run> = Vec::new();
     for r in 0..params.robots {
-        let count = per_robot
-            + if r == 0 {
-                params.keyframes - per_robot * params.robots + tail
-            } else {
-                0
-            };
+        let count = per_robot + if r == 0 { params.keyframes - per_robot * params.robots + tail } else { 0 };
         let gt = walk(nodes, count, &mut rng);
         let seed = params.seed.wrapping_mul(1000).wrapping_add(r as u64 + 1);
-        runs.push(synthetic::simulate(
-            &format!("r{r}"),
-            &world,
-            gt,
-            0.1 * r as f64,
-            0.5,
-            &noise,
-            seed,
-        ));
+        runs.push(synthetic::simulate(&format!("r{r}"), &world, gt, 0.1 * r as f64, 0.5, &noise, seed));
     }
     let query_gt = walk(nodes, params.queries, &mut rng);
     let query = synthetic::simulate(
@@ -335,16 +296,10 @@ pub fn run(
     ));
 
     // Vocabulary from keyframes spread over the fleet.
-    let all: Vec<&Keyframe> = runs
-        .iter()
-        .flat_map(|r| r.keyframes.iter().map(|(_, kf)| kf))
-        .collect();
+    let all: Vec<&Keyframe> = runs.iter().flat_map(|r| r.keyframes.iter().map(|(_, kf)| kf)).collect();
     let stride = (all.len() / 150).max(1);
-    let docs: Vec<Vec<Descriptor>> = all
-        .iter()
-        .step_by(stride)
-        .map(|kf| kf.features.iter().map(|f| f.descriptor).collect())
-        .collect();
+    let docs: Vec<Vec<Descriptor>> =
+        all.iter().step_by(stride).map(|kf| kf.features.iter().map(|f| f.descriptor).collect()).collect();
     let vocab = Arc::new(Vocabulary::train(&docs, &TrainParams::default())?);
     progress(&format!(
         "vocabulary of {} words from {} keyframes after {:.1} s",
@@ -362,11 +317,7 @@ pub fn run(
     // Feed order: stamp order over the first `keyframes` keyframes of the fleet (robot 0's tail held back).
     let mut order = synthetic::interleave(&runs);
     let fed_of = |r: usize| {
-        if r == 0 {
-            runs[0].keyframes.len() - tail
-        } else {
-            runs[r].keyframes.len()
-        }
+        if r == 0 { runs[0].keyframes.len() - tail } else { runs[r].keyframes.len() }
     };
     order.retain(|&(r, k)| k < fed_of(r));
     for (i, &(r, k)) in order.iter().enumerate() {
@@ -388,10 +339,7 @@ pub fn run(
     let build_s = build_start.elapsed().as_secs_f64();
     let build_cpu_s = cpu_ms(build_cpu).map(|ms| ms * 1e-3);
     let loops = mapper.loops();
-    let accepted = loops
-        .iter()
-        .filter(|l| l.status == LoopStatus::Accepted)
-        .count();
+    let accepted = loops.iter().filter(|l| l.status == LoopStatus::Accepted).count();
     let merged = mapper.merged_maps();
     let maps: usize = merged.iter().map(|m| m.len()).sum();
 
@@ -436,32 +384,11 @@ pub fn run(
                 (c_inv * kf.t_odom_cam, view_parts(kf, &vocab, level))
             })
             .collect();
-        let views: Vec<(Isometry3<f64>, View)> = parts
-            .iter()
-            .map(|(t, (d, p, nd))| {
-                (
-                    *t,
-                    View {
-                        descriptors: d,
-                        points: p,
-                        nodes: Some(nd),
-                    },
-                )
-            })
-            .collect();
-        let q_view = View {
-            descriptors: &qv.0,
-            points: &qv.1,
-            nodes: Some(&qv.2),
-        };
+        let views: Vec<(Isometry3<f64>, View)> =
+            parts.iter().map(|(t, (d, p, nd))| (*t, View { descriptors: d, points: p, nodes: Some(nd) })).collect();
+        let q_view = View { descriptors: &qv.0, points: &qv.1, nodes: Some(&qv.2) };
         let t = Instant::now();
-        let ok = verify(
-            &q_view,
-            &views,
-            &config.verify,
-            (q as u64) << 32 | cand as u64,
-        )
-        .is_ok();
+        let ok = verify(&q_view, &views, &config.verify, (q as u64) << 32 | cand as u64).is_ok();
         verify_ms.push(t.elapsed().as_secs_f64() * 1e3);
         verified += usize::from(ok);
     }
@@ -472,35 +399,34 @@ pub fn run(
     // a factorisation on every optimisation (robot 0 walking on).
     let extension = config.graph.incremental_extension;
     let mut tail_keyframes = fed_of(0)..runs[0].keyframes.len();
-    let mut phase =
-        |mapper: &mut Mapper, samples: &mut OptimiseSamples| -> Result<(), BenchError> {
-            for k in tail_keyframes.by_ref() {
-                if samples.ms.len() >= params.repetitions {
-                    break;
-                }
-                let edges = mapper.graph().num_edges();
-                let (id, kf) = &runs[0].keyframes[k];
-                mapper.add_keyframe(&runs[0].robot, *id, kf)?;
-                // One odometry edge per keyframe; more edges are loops.
-                let new_loop = mapper.graph().num_edges() > edges + 1;
-                let cpu = thread_cpu_ns();
-                let t = Instant::now();
-                let report = mapper.optimise()?;
-                if new_loop {
-                    samples.ms.push(t.elapsed().as_secs_f64() * 1e3);
-                    if let Some(c) = cpu_ms(cpu) {
-                        samples.cpu.push(c);
-                    }
-                    samples.iterations += report.iterations;
-                    samples.fallbacks += usize::from(report.full_gnc);
-                    // The same solve again, no new keyframe.
-                    let t = Instant::now();
-                    mapper.optimise()?;
-                    samples.again_ms.push(t.elapsed().as_secs_f64() * 1e3);
-                }
+    let mut phase = |mapper: &mut Mapper, samples: &mut OptimiseSamples| -> Result<(), BenchError> {
+        for k in tail_keyframes.by_ref() {
+            if samples.ms.len() >= params.repetitions {
+                break;
             }
-            Ok(())
-        };
+            let edges = mapper.graph().num_edges();
+            let (id, kf) = &runs[0].keyframes[k];
+            mapper.add_keyframe(&runs[0].robot, *id, kf)?;
+            // One odometry edge per keyframe; more edges are loops.
+            let new_loop = mapper.graph().num_edges() > edges + 1;
+            let cpu = thread_cpu_ns();
+            let t = Instant::now();
+            let report = mapper.optimise()?;
+            if new_loop {
+                samples.ms.push(t.elapsed().as_secs_f64() * 1e3);
+                if let Some(c) = cpu_ms(cpu) {
+                    samples.cpu.push(c);
+                }
+                samples.iterations += report.iterations;
+                samples.fallbacks += usize::from(report.full_gnc);
+                // The same solve again, no new keyframe.
+                let t = Instant::now();
+                mapper.optimise()?;
+                samples.again_ms.push(t.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        Ok(())
+    };
     let mut extended = OptimiseSamples::default();
     phase(&mut mapper, &mut extended)?;
     let mut factorised = OptimiseSamples::default();

@@ -115,34 +115,19 @@ pub struct PointsConfig {
 
 impl Default for PointsConfig {
     fn default() -> Self {
-        Self {
-            voxel_size: 0.05,
-            max_depth: 6.0,
-        }
+        Self { voxel_size: 0.05, max_depth: 6.0 }
     }
 }
 
 fn check(ok: bool, key: &str, reason: &str) -> Result<(), (String, String)> {
-    if ok {
-        Ok(())
-    } else {
-        Err((key.to_string(), reason.to_string()))
-    }
+    if ok { Ok(()) } else { Err((key.to_string(), reason.to_string())) }
 }
 
 impl Validate for MapperConfig {
     fn validate(&self) -> Result<(), (String, String)> {
         let d = &self.database;
-        check(
-            d.min_score.is_finite() && d.min_score >= 0.0,
-            "database.min_score",
-            "must be >= 0",
-        )?;
-        check(
-            d.min_score_ratio.is_finite() && d.min_score_ratio >= 0.0,
-            "database.min_score_ratio",
-            "must be >= 0",
-        )?;
+        check(d.min_score.is_finite() && d.min_score >= 0.0, "database.min_score", "must be >= 0")?;
+        check(d.min_score_ratio.is_finite() && d.min_score_ratio >= 0.0, "database.min_score_ratio", "must be >= 0")?;
         check(
             d.group_ratio.is_finite() && (0.0..=1.0).contains(&d.group_ratio),
             "database.group_ratio",
@@ -150,21 +135,9 @@ impl Validate for MapperConfig {
         )?;
         let v = &self.verify;
         check(v.max_hamming <= 256, "verify.max_hamming", "must be <= 256")?;
-        check(
-            v.view_hamming <= 256,
-            "verify.view_hamming",
-            "must be <= 256",
-        )?;
-        check(
-            v.ratio > 0.0 && v.ratio <= 1.0,
-            "verify.ratio",
-            "must be in (0, 1]",
-        )?;
-        check(
-            v.ransac_iterations > 0,
-            "verify.ransac_iterations",
-            "must be positive",
-        )?;
+        check(v.view_hamming <= 256, "verify.view_hamming", "must be <= 256")?;
+        check(v.ratio > 0.0 && v.ratio <= 1.0, "verify.ratio", "must be in (0, 1]")?;
+        check(v.ransac_iterations > 0, "verify.ransac_iterations", "must be positive")?;
         for (key, x) in [
             ("verify.inlier_distance", v.inlier_distance),
             ("verify.inlier_distance_per_m", v.inlier_distance_per_m),
@@ -174,30 +147,16 @@ impl Validate for MapperConfig {
         ] {
             check(x.is_finite() && x >= 0.0, key, "must be finite and >= 0")?;
         }
-        check(
-            v.inlier_distance > 0.0,
-            "verify.inlier_distance",
-            "must be positive",
-        )?;
-        check(
-            v.min_inliers >= 3,
-            "verify.min_inliers",
-            "must be at least 3",
-        )?;
+        check(v.inlier_distance > 0.0, "verify.inlier_distance", "must be positive")?;
+        check(v.min_inliers >= 3, "verify.min_inliers", "must be at least 3")?;
         for (key, x) in [
             ("verify.sigma_floor", v.sigma_floor),
             ("verify.view_radius", v.view_radius),
             ("verify.floor_translation", v.floor_translation),
             ("verify.floor_rotation_deg", v.floor_rotation_deg),
             ("graph.gnc_threshold", self.graph.gnc_threshold),
-            (
-                "graph.fallback_odometry_translation",
-                self.graph.fallback_odometry_translation,
-            ),
-            (
-                "graph.fallback_odometry_rotation_deg",
-                self.graph.fallback_odometry_rotation_deg,
-            ),
+            ("graph.fallback_odometry_translation", self.graph.fallback_odometry_translation),
+            ("graph.fallback_odometry_rotation_deg", self.graph.fallback_odometry_rotation_deg),
             ("points.voxel_size", self.points.voxel_size),
             ("points.max_depth", self.points.max_depth),
         ] {
@@ -206,48 +165,24 @@ impl Validate for MapperConfig {
         let m = &self.merge;
         for (key, x) in [
             ("merge.min_independent_distance", m.min_independent_distance),
-            (
-                "merge.single_place_view_consistency",
-                m.single_place_view_consistency,
-            ),
-            (
-                "merge.independence_extent_factor",
-                m.independence_extent_factor,
-            ),
+            ("merge.single_place_view_consistency", m.single_place_view_consistency),
+            ("merge.independence_extent_factor", m.independence_extent_factor),
             ("merge.translation_tolerance", m.translation_tolerance),
-            (
-                "merge.translation_tolerance_per_m",
-                m.translation_tolerance_per_m,
-            ),
+            ("merge.translation_tolerance_per_m", m.translation_tolerance_per_m),
             ("merge.rotation_tolerance_deg", m.rotation_tolerance_deg),
-            (
-                "merge.rotation_tolerance_deg_per_m",
-                m.rotation_tolerance_deg_per_m,
-            ),
+            ("merge.rotation_tolerance_deg_per_m", m.rotation_tolerance_deg_per_m),
         ] {
             check(x.is_finite() && x >= 0.0, key, "must be finite and >= 0")?;
         }
         check(m.max_pending > 0, "merge.max_pending", "must be positive")?;
-        check(
-            self.graph.incremental_iterations > 0,
-            "graph.incremental_iterations",
-            "must be positive",
-        )?;
+        check(self.graph.incremental_iterations > 0, "graph.incremental_iterations", "must be positive")?;
         check(
             self.graph.full_gnc_fraction.is_finite() && self.graph.full_gnc_fraction >= 0.0,
             "graph.full_gnc_fraction",
             "must be finite and >= 0",
         )?;
-        check(
-            self.graph.full_gnc_every > 0,
-            "graph.full_gnc_every",
-            "must be positive",
-        )?;
-        check(
-            self.graph.max_iterations > 0,
-            "graph.max_iterations",
-            "must be positive",
-        )
+        check(self.graph.full_gnc_every > 0, "graph.full_gnc_every", "must be positive")?;
+        check(self.graph.max_iterations > 0, "graph.max_iterations", "must be positive")
     }
 }
 

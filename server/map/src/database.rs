@@ -103,11 +103,7 @@ pub struct Database {
 
 impl Database {
     pub fn new(config: DatabaseConfig, words: usize) -> Self {
-        Self {
-            config,
-            inverted: vec![Vec::new(); words],
-            ..Default::default()
-        }
+        Self { config, inverted: vec![Vec::new(); words], ..Default::default() }
     }
 
     pub fn len(&self) -> usize {
@@ -135,13 +131,7 @@ impl Database {
 
     /// Candidates for a query keyframe of `map` at `position` (not yet stored), with `prev`, the BoW of the
     /// map's previous keyframe when it has one. Updates the map's consistency state.
-    pub fn query(
-        &mut self,
-        map: u32,
-        position: u32,
-        bow: &BowVector,
-        prev: Option<&BowVector>,
-    ) -> Vec<Candidate> {
+    pub fn query(&mut self, map: u32, position: u32, bow: &BowVector, prev: Option<&BowVector>) -> Vec<Candidate> {
         let c = &self.config;
         // Dense scores by entry (a hash map per query costs more than the scoring itself at thousands of
         // keyframes); `UNSCORED` marks entries sharing no word, or below the floor.
@@ -165,9 +155,7 @@ impl Database {
                 *s += x.min(y);
             }
         }
-        let floor = prev
-            .map_or(0.0, |p| c.min_score_ratio * bow.score(p))
-            .max(c.min_score);
+        let floor = prev.map_or(0.0, |p| c.min_score_ratio * bow.score(p)).max(c.min_score);
         let mut survivors: Vec<(u32, f32)> = Vec::new();
         for &e in &touched {
             let s = scores[e as usize];
@@ -213,18 +201,11 @@ impl Database {
             let gmap = self.entries[best as usize].map;
             let count = previous
                 .iter()
-                .filter(|g| {
-                    g.map == gmap && g.lo <= hi + c.group_radius && lo <= g.hi + c.group_radius
-                })
+                .filter(|g| g.map == gmap && g.lo <= hi + c.group_radius && lo <= g.hi + c.group_radius)
                 .map(|g| g.count + 1)
                 .max()
                 .unwrap_or(0);
-            current.push(Group {
-                map: gmap,
-                lo,
-                hi,
-                count,
-            });
+            current.push(Group { map: gmap, lo, hi, count });
             if count >= c.consistency && out.len() < c.max_candidates {
                 out.push(Candidate {
                     id: self.entries[best as usize].id,
@@ -256,11 +237,7 @@ mod tests {
 
     #[test]
     fn finds_revisit_after_consistent_queries_and_skips_recent() {
-        let config = DatabaseConfig {
-            recent_window: 5,
-            consistency: 1,
-            ..Default::default()
-        };
+        let config = DatabaseConfig { recent_window: 5, consistency: 1, ..Default::default() };
         let mut db = Database::new(config, 1000);
         // Map 0: 30 places with distinct words, places 3..6 share words with the later revisit.
         let place = |p: u32| -> Vec<u32> { (0..20).map(|i| p * 20 + i).collect() };
@@ -271,18 +248,11 @@ mod tests {
         let mut found = Vec::new();
         for (i, p) in [3u32, 4, 5].iter().enumerate() {
             let q = bow(&place(*p));
-            let prev = if i > 0 {
-                Some(bow(&place(*p - 1)))
-            } else {
-                None
-            };
+            let prev = if i > 0 { Some(bow(&place(*p - 1))) } else { None };
             found.push(db.query(1, i as u32, &q, prev.as_ref()));
             db.add(100 + i as u32, 1, i as u32, &q);
         }
-        assert!(
-            found[0].is_empty(),
-            "first query has no earlier agreeing query"
-        );
+        assert!(found[0].is_empty(), "first query has no earlier agreeing query");
         assert_eq!(found[1].first().map(|c| c.id), Some(4));
         assert_eq!(found[2].first().map(|c| c.id), Some(5));
         // The map's own latest keyframes are never candidates.

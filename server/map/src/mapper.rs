@@ -62,17 +62,14 @@ use std::time::Instant;
 use af_common::config::CameraIntrinsics;
 use af_common::protocol::{Hello, Keyframe, KeyframeId};
 use af_common::se3;
-use af_graph::{
-    Edge, GncOptions, GraphError, Kernel, NodeKey, Optimizer, OptimizerOptions, PoseGraph3,
-};
+use af_graph::{Edge, GncOptions, GraphError, Kernel, NodeKey, Optimizer, OptimizerOptions, PoseGraph3};
 use nalgebra::{Isometry3, Matrix6, Point3, Vector3};
 use serde::Serialize;
 
 use crate::config::{MapperConfig, MergeConfig};
 use crate::database::Database;
 use crate::snapshot::{
-    GraphStats, KeyframeKey, KeyframePose, LoopInfo, LoopStatus, MapId, MapInfo, MapPoint,
-    RobotInfo, Snapshot,
+    GraphStats, KeyframeKey, KeyframePose, LoopInfo, LoopStatus, MapId, MapInfo, MapPoint, RobotInfo, Snapshot,
 };
 use crate::verify::{Rejection, View, verify, view_consistency};
 use crate::vocab::{BowVector, Descriptor, Vocabulary};
@@ -84,12 +81,7 @@ pub enum MapError {
     #[error("robot {robot:?}: keyframe ({epoch}, {seq}) already stored")]
     DuplicateKeyframe { robot: String, epoch: u32, seq: u64 },
     #[error("robot {robot:?}: keyframe ({epoch}, {seq}): {reason}")]
-    InvalidKeyframe {
-        robot: String,
-        epoch: u32,
-        seq: u64,
-        reason: String,
-    },
+    InvalidKeyframe { robot: String, epoch: u32, seq: u64, reason: String },
     #[error("bad vocabulary: {0}")]
     BadVocabulary(String),
     #[error("too many robots for the pose graph's keys")]
@@ -266,12 +258,7 @@ impl Mapper {
     /// Registers a robot, or updates its description when it says hello again. `known` is `T_world_odom`
     /// of its epoch 0 when the fleet configuration gives its start (it is then in the fleet's world from
     /// the start); it is only taken on the first hello.
-    pub fn add_robot(
-        &mut self,
-        robot: &str,
-        hello: &Hello,
-        known: Option<Isometry3<f64>>,
-    ) -> Result<(), MapError> {
+    pub fn add_robot(&mut self, robot: &str, hello: &Hello, known: Option<Isometry3<f64>>) -> Result<(), MapError> {
         let info = RobotInfo {
             robot: robot.to_string(),
             robot_type: hello.robot_type.clone(),
@@ -283,15 +270,7 @@ impl Mapper {
             return Ok(());
         }
         let index = u32::try_from(self.robots.len()).map_err(|_| MapError::TooManyRobots)?;
-        self.robots.insert(
-            robot.to_string(),
-            Robot {
-                info,
-                index,
-                known,
-                maps: BTreeMap::new(),
-            },
-        );
+        self.robots.insert(robot.to_string(), Robot { info, index, known, maps: BTreeMap::new() });
         Ok(())
     }
 
@@ -303,15 +282,11 @@ impl Mapper {
     }
 
     fn members(&self, root: usize) -> Vec<usize> {
-        (0..self.maps.len())
-            .filter(|&m| self.root(m) == root)
-            .collect()
+        (0..self.maps.len()).filter(|&m| self.root(m) == root).collect()
     }
 
     fn set_known(&self, root: usize) -> bool {
-        self.members(root)
-            .iter()
-            .any(|&m| self.maps[m].known.is_some())
+        self.members(root).iter().any(|&m| self.maps[m].known.is_some())
     }
 
     /// Smallest `MapId` of a set.
@@ -330,21 +305,14 @@ impl Mapper {
             let Some(&first) = self.maps[m].keyframes.first() else {
                 continue;
             };
-            let fixed = if known {
-                self.maps[m].known.is_some()
-            } else {
-                m == smallest
-            };
+            let fixed = if known { self.maps[m].known.is_some() } else { m == smallest };
             self.graph.set_fixed(self.keyframes[first].node, fixed)?;
         }
         Ok(())
     }
 
     fn pose(&self, kf: usize) -> Isometry3<f64> {
-        self.graph
-            .pose(self.keyframes[kf].node)
-            .copied()
-            .unwrap_or_else(Isometry3::identity)
+        self.graph.pose(self.keyframes[kf].node).copied().unwrap_or_else(Isometry3::identity)
     }
 
     /// `T_world_odom` of a map at its latest keyframe (identity, or its known start, before any).
@@ -357,16 +325,8 @@ impl Mapper {
 
     /// Adds a keyframe: its node and odometry edge, then place recognition, verification and loop
     /// acceptance (see the module docs). The graph is not optimised here; call [`Mapper::optimise`].
-    pub fn add_keyframe(
-        &mut self,
-        robot: &str,
-        id: KeyframeId,
-        keyframe: &Keyframe,
-    ) -> Result<AddReport, MapError> {
-        let r = self
-            .robots
-            .get(robot)
-            .ok_or_else(|| MapError::UnknownRobot(robot.to_string()))?;
+    pub fn add_keyframe(&mut self, robot: &str, id: KeyframeId, keyframe: &Keyframe) -> Result<AddReport, MapError> {
+        let r = self.robots.get(robot).ok_or_else(|| MapError::UnknownRobot(robot.to_string()))?;
         let invalid = |reason: String| MapError::InvalidKeyframe {
             robot: robot.to_string(),
             epoch: id.epoch,
@@ -374,28 +334,19 @@ impl Mapper {
             reason,
         };
         let t = &keyframe.t_odom_cam;
-        if !(t.translation.vector.iter().all(|v| v.is_finite())
-            && t.rotation.coords.iter().all(|v| v.is_finite()))
-        {
+        if !(t.translation.vector.iter().all(|v| v.is_finite()) && t.rotation.coords.iter().all(|v| v.is_finite())) {
             return Err(invalid("non-finite pose".into()));
         }
         let existing = r.maps.get(&id.epoch).copied();
         if let Some(m) = existing
             && self.maps[m].by_seq.contains_key(&id.seq)
         {
-            return Err(MapError::DuplicateKeyframe {
-                robot: robot.to_string(),
-                epoch: id.epoch,
-                seq: id.seq,
-            });
+            return Err(MapError::DuplicateKeyframe { robot: robot.to_string(), epoch: id.epoch, seq: id.seq });
         }
         if let Some(o) = &keyframe.odometry
             && o.prev_seq >= id.seq
         {
-            return Err(invalid(format!(
-                "odometry edge to seq {}, not an earlier keyframe",
-                o.prev_seq
-            )));
+            return Err(invalid(format!("odometry edge to seq {}, not an earlier keyframe", o.prev_seq)));
         }
         // The odometry edge as sent, or, when its target never arrived (or none was sent mid-epoch), a link
         // to the epoch's latest earlier keyframe through the odom poses with the fallback information: one
@@ -407,24 +358,15 @@ impl Mapper {
         let odometry_fallback = measured.is_none() && keyframe.odometry.is_some();
         let prev = match measured {
             Some(x) => Some(x),
-            None => existing
-                .and_then(|m| {
-                    self.maps[m]
-                        .by_seq
-                        .range(..id.seq)
-                        .next_back()
-                        .map(|(_, &p)| p)
-                })
-                .map(|p| {
-                    let g = &self.config.graph;
-                    let mut info = Matrix6::zeros();
-                    for i in 0..3 {
-                        info[(i, i)] = 1.0 / g.fallback_odometry_translation.powi(2);
-                        info[(i + 3, i + 3)] =
-                            1.0 / g.fallback_odometry_rotation_deg.to_radians().powi(2);
-                    }
-                    (p, self.keyframes[p].t_odom_cam.inv_mul(t), info)
-                }),
+            None => existing.and_then(|m| self.maps[m].by_seq.range(..id.seq).next_back().map(|(_, &p)| p)).map(|p| {
+                let g = &self.config.graph;
+                let mut info = Matrix6::zeros();
+                for i in 0..3 {
+                    info[(i, i)] = 1.0 / g.fallback_odometry_translation.powi(2);
+                    info[(i + 3, i + 3)] = 1.0 / g.fallback_odometry_rotation_deg.to_radians().powi(2);
+                }
+                (p, self.keyframes[p].t_odom_cam.inv_mul(t), info)
+            }),
         };
         let robot_index = r.index;
         let robot_known = if id.epoch == 0 { r.known } else { None };
@@ -435,10 +377,7 @@ impl Mapper {
             None => {
                 let m = self.maps.len();
                 self.maps.push(Map {
-                    id: MapId {
-                        robot: robot.to_string(),
-                        epoch: id.epoch,
-                    },
+                    id: MapId { robot: robot.to_string(), epoch: id.epoch },
                     keyframes: Vec::new(),
                     by_seq: BTreeMap::new(),
                     known: robot_known,
@@ -460,9 +399,7 @@ impl Mapper {
 
         // Features.
         let all: Vec<Descriptor> = keyframe.features.iter().map(|f| f.descriptor).collect();
-        let (bow, all_nodes) = self
-            .vocab
-            .transform_with_nodes(&all, self.config.verify.match_level);
+        let (bow, all_nodes) = self.vocab.transform_with_nodes(&all, self.config.verify.match_level);
         let mut descriptors = Vec::new();
         let mut points = Vec::new();
         let mut nodes = Vec::new();
@@ -493,16 +430,9 @@ impl Mapper {
         }
         let k = self.keyframes.len();
         let position = self.maps[m].keyframes.len() as u32;
-        let prev_bow = self.maps[m]
-            .keyframes
-            .last()
-            .map(|&p| self.keyframes[p].bow.clone());
+        let prev_bow = self.maps[m].keyframes.last().map(|&p| self.keyframes[p].bow.clone());
         self.keyframes.push(Kf {
-            key: KeyframeKey {
-                robot: robot.to_string(),
-                epoch: id.epoch,
-                seq: id.seq,
-            },
+            key: KeyframeKey { robot: robot.to_string(), epoch: id.epoch, seq: id.seq },
             node,
             map: m,
             position,
@@ -522,16 +452,8 @@ impl Mapper {
         }
 
         // Place recognition and verification.
-        let mut report = AddReport {
-            odometry_fallback,
-            ..Default::default()
-        };
-        let candidates = self.db.query(
-            m as u32,
-            position,
-            &self.keyframes[k].bow,
-            prev_bow.as_ref(),
-        );
+        let mut report = AddReport { odometry_fallback, ..Default::default() };
+        let candidates = self.db.query(m as u32, position, &self.keyframes[k].bow, prev_bow.as_ref());
         report.candidates = candidates.len();
         self.stats.candidates += candidates.len() as u64;
         for c in candidates {
@@ -549,10 +471,7 @@ impl Mapper {
                         information: v.information,
                         inliers: v.inliers,
                         centroid_from: v.centroid_query,
-                        centroid_to: v
-                            .t_query_cand
-                            .inverse_transform_point(&Point3::from(v.centroid_query))
-                            .coords,
+                        centroid_to: v.t_query_cand.inverse_transform_point(&Point3::from(v.centroid_query)).coords,
                         extent: v.extent,
                         view_consistency: view,
                         status: LoopStatus::Pending,
@@ -584,19 +503,11 @@ impl Mapper {
                 let nb = &self.keyframes[map.keyframes[p]];
                 (
                     t_odom_c_inv * nb.t_odom_cam,
-                    View {
-                        descriptors: &nb.descriptors,
-                        points: &nb.points,
-                        nodes: Some(&nb.nodes),
-                    },
+                    View { descriptors: &nb.descriptors, points: &nb.points, nodes: Some(&nb.nodes) },
                 )
             })
             .collect();
-        let qv = View {
-            descriptors: &q.descriptors,
-            points: &q.points,
-            nodes: Some(&q.nodes),
-        };
+        let qv = View { descriptors: &q.descriptors, points: &q.points, nodes: Some(&q.nodes) };
         let seed = (query as u64) << 32 | cand as u64;
         verify(&qv, &views, &self.config.verify, seed)
     }
@@ -612,11 +523,7 @@ impl Mapper {
         let hi = (pos + n).min(map.keyframes.len().saturating_sub(1));
         let inv = kf.t_odom_cam.inverse();
         fn view(x: &Kf) -> View<'_> {
-            View {
-                descriptors: &x.descriptors,
-                points: &x.points,
-                nodes: None,
-            }
+            View { descriptors: &x.descriptors, points: &x.points, nodes: None }
         }
         let mut out = vec![(Isometry3::identity(), view(kf))];
         for p in lo..=hi {
@@ -643,12 +550,7 @@ impl Mapper {
 
     fn add_loop_edge(&mut self, l: usize) -> Result<(), MapError> {
         let lp = &self.loops[l];
-        let edge = Edge::new(
-            self.keyframes[lp.from].node,
-            self.keyframes[lp.to].node,
-            lp.t_from_to,
-            lp.information,
-        );
+        let edge = Edge::new(self.keyframes[lp.from].node, self.keyframes[lp.to].node, lp.t_from_to, lp.information);
         let e = self.graph.add_edge(edge)?;
         self.loops[l].edge = Some(e);
         self.loops[l].status = LoopStatus::Accepted;
@@ -666,20 +568,10 @@ impl Mapper {
     /// A loop's place in the worlds of the merged maps `(a, b)`, oriented so `a` is `root_a`.
     fn places(&self, l: usize, root_a: usize) -> (Vector3<f64>, Vector3<f64>, Isometry3<f64>) {
         let lp = &self.loops[l];
-        let pf = self
-            .pose(lp.from)
-            .transform_point(&Point3::from(lp.centroid_from))
-            .coords;
-        let pt = self
-            .pose(lp.to)
-            .transform_point(&Point3::from(lp.centroid_to))
-            .coords;
+        let pf = self.pose(lp.from).transform_point(&Point3::from(lp.centroid_from)).coords;
+        let pt = self.pose(lp.to).transform_point(&Point3::from(lp.centroid_to)).coords;
         let t = self.implied(l);
-        if self.root(self.keyframes[lp.from].map) == root_a {
-            (pf, pt, t)
-        } else {
-            (pt, pf, t.inverse())
-        }
+        if self.root(self.keyframes[lp.from].map) == root_a { (pf, pt, t) } else { (pt, pf, t.inverse()) }
     }
 
     fn tolerances(&self, d: f64) -> (f64, f64) {
@@ -695,10 +587,7 @@ impl Mapper {
         let (tt, tr) = self.tolerances(d);
         let dt = xs
             .iter()
-            .map(|x| {
-                (t1.transform_point(&Point3::from(*x)) - t2.transform_point(&Point3::from(*x)))
-                    .norm()
-            })
+            .map(|x| (t1.transform_point(&Point3::from(*x)) - t2.transform_point(&Point3::from(*x))).norm())
             .fold(0.0, f64::max);
         let dr = se3::so3_angle(&(t1.rotation.inverse() * t2.rotation));
         dt <= tt && dr <= tr
@@ -712,11 +601,8 @@ impl Mapper {
         }
         let (la, lb, tl) = self.places(l, ra);
         let merge = &self.config.merge;
-        let (min_ind, factor, single) = (
-            merge.min_independent_distance,
-            merge.independence_extent_factor,
-            merge.single_place_view_consistency,
-        );
+        let (min_ind, factor, single) =
+            (merge.min_independent_distance, merge.independence_extent_factor, merge.single_place_view_consistency);
         let mut partner = None;
         let mut pending_here = Vec::new();
         for &p in &self.pending {
@@ -757,17 +643,13 @@ impl Mapper {
             self.pending.push(l);
             return Ok(());
         };
-        let before = (
-            self.maps[self.merged_id(ra)].id.clone(),
-            self.maps[self.merged_id(rb)].id.clone(),
-        );
+        let before = (self.maps[self.merged_id(ra)].id.clone(), self.maps[self.merged_id(rb)].id.clone());
         self.merge(ra, rb, &tl)?;
         report.merges.push(before);
         // Re-check every pending loop now inside one merged map against the moved poses.
         let root = self.root(ra);
         let anchors = [l, p];
-        let anchor_places: Vec<Vector3<f64>> =
-            anchors.iter().map(|&a| self.places(a, root).0).collect();
+        let anchor_places: Vec<Vector3<f64>> = anchors.iter().map(|&a| self.places(a, root).0).collect();
         let mut still_pending = Vec::with_capacity(self.pending.len());
         let candidates: Vec<usize> = self.pending.iter().copied().chain([l]).collect();
         for q in candidates {
@@ -778,10 +660,7 @@ impl Mapper {
                 continue;
             }
             let (xa, xb, t) = self.places(q, root);
-            let d = anchor_places
-                .iter()
-                .map(|a| (a - xa).norm())
-                .fold(f64::INFINITY, f64::min);
+            let d = anchor_places.iter().map(|a| (a - xa).norm()).fold(f64::INFINITY, f64::min);
             let ok = anchors.contains(&q) || self.agree(&t, &Isometry3::identity(), &[xb], d);
             if ok {
                 self.add_loop_edge(q)?;
@@ -801,11 +680,8 @@ impl Mapper {
         let (ka, kb) = (self.set_known(ra), self.set_known(rb));
         let smaller_a = self.maps[self.merged_id(ra)].id < self.maps[self.merged_id(rb)].id;
         // The kept set keeps its world.
-        let (keep, moved, t_keep_moved) = if ka || (!kb && smaller_a) {
-            (ra, rb, *t_a_b)
-        } else {
-            (rb, ra, t_a_b.inverse())
-        };
+        let (keep, moved, t_keep_moved) =
+            if ka || (!kb && smaller_a) { (ra, rb, *t_a_b) } else { (rb, ra, t_a_b.inverse()) };
         let moved_maps = self.members(moved);
         for &m in &moved_maps {
             for i in 0..self.maps[m].keyframes.len() {
@@ -863,10 +739,7 @@ impl Mapper {
                 }
             }
             if full {
-                let gnc = GncOptions {
-                    threshold: Some(self.config.graph.gnc_threshold),
-                    ..Default::default()
-                };
+                let gnc = GncOptions { threshold: Some(self.config.graph.gnc_threshold), ..Default::default() };
                 let r = self.optimizer.optimize_gnc(&mut self.graph, &gnc)?;
                 report.iterations += r.iterations;
                 weights = Some(r.weights);
@@ -897,12 +770,8 @@ impl Mapper {
             report.iterations = r.iterations;
         }
         // chi2 over the edges the solution keeps (rejected loops are not part of it).
-        let rejected: std::collections::HashSet<usize> = self
-            .loops
-            .iter()
-            .filter(|l| l.status == LoopStatus::RejectedGraph)
-            .filter_map(|l| l.edge)
-            .collect();
+        let rejected: std::collections::HashSet<usize> =
+            self.loops.iter().filter(|l| l.status == LoopStatus::RejectedGraph).filter_map(|l| l.edge).collect();
         report.chi2 = (0..self.graph.num_edges())
             .filter(|e| !rejected.contains(e))
             .map(|e| self.graph.edge_chi2(e, af_graph::ErrorModel::G2o))
@@ -930,12 +799,7 @@ impl Mapper {
             .filter(|l| l.judged)
             .filter_map(|l| l.edge.map(|e| (e, l.status == LoopStatus::Accepted)))
             .collect();
-        let new: Vec<usize> = self
-            .loops
-            .iter()
-            .filter(|l| !l.judged)
-            .filter_map(|l| l.edge)
-            .collect();
+        let new: Vec<usize> = self.loops.iter().filter(|l| !l.judged).filter_map(|l| l.edge).collect();
         for &(e, inlier) in &held {
             self.graph.set_edge_known_inlier(e, true);
             if !inlier {
@@ -1035,9 +899,7 @@ impl Mapper {
     pub fn merged_maps(&self) -> Vec<Vec<MapId>> {
         let mut sets: BTreeMap<usize, Vec<MapId>> = BTreeMap::new();
         for m in 0..self.maps.len() {
-            sets.entry(self.root(m))
-                .or_default()
-                .push(self.maps[m].id.clone());
+            sets.entry(self.root(m)).or_default().push(self.maps[m].id.clone());
         }
         let mut out: Vec<Vec<MapId>> = sets
             .into_values()
@@ -1093,11 +955,7 @@ impl Mapper {
         let robots: Vec<RobotInfo> = self.robots.values().map(|r| r.info.clone()).collect();
         let mut order: Vec<usize> = (0..self.maps.len()).collect();
         order.sort_by(|&a, &b| self.maps[a].id.cmp(&self.maps[b].id));
-        let index_of: HashMap<usize, u32> = order
-            .iter()
-            .enumerate()
-            .map(|(i, &m)| (m, i as u32))
-            .collect();
+        let index_of: HashMap<usize, u32> = order.iter().enumerate().map(|(i, &m)| (m, i as u32)).collect();
         let maps: Vec<MapInfo> = order
             .iter()
             .map(|&m| MapInfo {
@@ -1122,12 +980,8 @@ impl Mapper {
         // Voxel centroids per (merged map, robot, voxel).
         let voxel = self.config.points.voxel_size;
         let max_depth = self.config.points.max_depth;
-        let robot_index: HashMap<&str, u16> = self
-            .robots
-            .keys()
-            .enumerate()
-            .map(|(i, r)| (r.as_str(), i as u16))
-            .collect();
+        let robot_index: HashMap<&str, u16> =
+            self.robots.keys().enumerate().map(|(i, r)| (r.as_str(), i as u16)).collect();
         let mut cells: BTreeMap<VoxelKey, (Vector3<f64>, u32)> = BTreeMap::new();
         for (k, kf) in self.keyframes.iter().enumerate() {
             let merged = index_of[&self.merged_id(self.root(kf.map))];
@@ -1138,14 +992,8 @@ impl Mapper {
                     continue;
                 }
                 let w = pose.transform_point(&Point3::from(*p)).coords;
-                let cell = [
-                    (w.x / voxel).floor() as i64,
-                    (w.y / voxel).floor() as i64,
-                    (w.z / voxel).floor() as i64,
-                ];
-                let e = cells
-                    .entry((merged, robot, cell))
-                    .or_insert((Vector3::zeros(), 0));
+                let cell = [(w.x / voxel).floor() as i64, (w.y / voxel).floor() as i64, (w.z / voxel).floor() as i64];
+                let e = cells.entry((merged, robot, cell)).or_insert((Vector3::zeros(), 0));
                 e.0 += w;
                 e.1 += 1;
             }
@@ -1154,11 +1002,7 @@ impl Mapper {
             .into_iter()
             .map(|((merged, robot, _), (sum, n))| {
                 let c = sum / f64::from(n);
-                MapPoint {
-                    merged,
-                    p: [c.x, c.y, c.z],
-                    robot,
-                }
+                MapPoint { merged, p: [c.x, c.y, c.z], robot }
             })
             .collect();
         let mut stats = self.stats.clone();
@@ -1166,15 +1010,7 @@ impl Mapper {
         stats.edges = self.graph.num_edges();
         stats.loop_edges = self.loop_edges;
         stats.odometry_edges = self.graph.num_edges() - self.loop_edges;
-        Snapshot {
-            graph_version: self.graph_version,
-            robots,
-            maps,
-            keyframes,
-            loops: self.loops(),
-            stats,
-            points,
-        }
+        Snapshot { graph_version: self.graph_version, robots, maps, keyframes, loops: self.loops(), stats, points }
     }
 }
 
@@ -1199,10 +1035,7 @@ fn solve_incremental(
     if new.iter().all(|&e| graph.edge_chi2(e, model) <= c2) {
         return Ok((vec![1.0; graph.num_edges()], done));
     }
-    let gnc = GncOptions {
-        threshold: Some(c2),
-        ..Default::default()
-    };
+    let gnc = GncOptions { threshold: Some(c2), ..Default::default() };
     let r = optimizer.optimize_gnc(graph, &gnc)?;
     Ok((r.weights, done + r.iterations))
 }

@@ -23,16 +23,10 @@ pub struct KeyframeKey {
 
 impl KeyframeKey {
     pub fn id(&self) -> KeyframeId {
-        KeyframeId {
-            epoch: self.epoch,
-            seq: self.seq,
-        }
+        KeyframeId { epoch: self.epoch, seq: self.seq }
     }
     pub fn map(&self) -> MapId {
-        MapId {
-            robot: self.robot.clone(),
-            epoch: self.epoch,
-        }
+        MapId { robot: self.robot.clone(), epoch: self.epoch }
     }
 }
 

@@ -7,23 +7,14 @@
 use af_common::config::{CameraIntrinsics, Footprint};
 use af_common::protocol::{Feature, Hello, Keyframe, KeyframeId, OdometryEdge};
 use af_common::se3;
-use nalgebra::{
-    Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
-};
+use nalgebra::{Isometry3, Matrix3, Matrix6, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6};
 use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 pub type Desc = [u8; 32];
 
 pub fn camera() -> CameraIntrinsics {
-    CameraIntrinsics {
-        width: 640,
-        height: 480,
-        fx: 525.0,
-        fy: 525.0,
-        cx: 319.5,
-        cy: 239.5,
-    }
+    CameraIntrinsics { width: 640, height: 480, fx: 525.0, fy: 525.0, cx: 319.5, cy: 239.5 }
 }
 
 pub fn random_descriptor(rng: &mut impl Rng) -> Desc {
@@ -82,11 +73,7 @@ pub fn world(
         }
     }
     let end = points.len();
-    World {
-        points,
-        descriptors,
-        copy: start..end,
-    }
+    World { points, descriptors, copy: start..end }
 }
 
 /// `T_world_cam` of a camera at `p` (height included) looking horizontally along heading `yaw` (world z up).
@@ -175,10 +162,7 @@ impl Default for Noise {
 pub fn hello() -> Hello {
     Hello {
         robot_type: "spark".into(),
-        footprint: Footprint {
-            size: [0.5, 0.4, 0.8],
-            center: None,
-        },
+        footprint: Footprint { size: [0.5, 0.4, 0.8], center: None },
         t_base_cam: Isometry3::identity(),
         camera: camera(),
         device: "synthetic".into(),
@@ -213,20 +197,11 @@ pub fn simulate(
         } else {
             let rel = gt[k - 1].inv_mul(pose);
             let xi = Vector6::from_fn(|i, _| {
-                gauss(&mut rng)
-                    * if i < 3 {
-                        noise.odom_translation
-                    } else {
-                        noise.odom_rotation
-                    }
+                gauss(&mut rng) * if i < 3 { noise.odom_translation } else { noise.odom_rotation }
             });
             let measured = rel * se3::se3_exp(&xi);
             t_odom_cam *= measured;
-            Some(OdometryEdge {
-                prev_seq: k as u64 - 1,
-                t_prev_cur: measured,
-                information: info,
-            })
+            Some(OdometryEdge { prev_seq: k as u64 - 1, t_prev_cur: measured, information: info })
         };
         let inv = pose.inverse();
         let mut features = Vec::new();
@@ -237,12 +212,7 @@ pub fn simulate(
             }
             let u = cam.fx * pc.x / pc.z + cam.cx + gauss(&mut rng) * noise.pixel;
             let v = cam.fy * pc.y / pc.z + cam.cy + gauss(&mut rng) * noise.pixel;
-            if u < 0.0
-                || v < 0.0
-                || u >= cam.width as f64
-                || v >= cam.height as f64
-                || rng.random_bool(noise.dropout)
-            {
+            if u < 0.0 || v < 0.0 || u >= cam.width as f64 || v >= cam.height as f64 || rng.random_bool(noise.dropout) {
                 continue;
             }
             let z = pc.z + gauss(&mut rng) * (noise.depth_a + noise.depth_b * pc.z * pc.z);
@@ -271,10 +241,7 @@ pub fn simulate(
             features.swap_remove(j);
         }
         keyframes.push((
-            KeyframeId {
-                epoch: 0,
-                seq: k as u64,
-            },
+            KeyframeId { epoch: 0, seq: k as u64 },
             Keyframe {
                 stamp: stamp0 + dt * k as f64,
                 t_odom_cam,
@@ -285,12 +252,7 @@ pub fn simulate(
             },
         ));
     }
-    Run {
-        robot: robot.to_string(),
-        hello: hello(),
-        gt,
-        keyframes,
-    }
+    Run { robot: robot.to_string(), hello: hello(), gt, keyframes }
 }
 
 /// Every run's keyframes in stamp order: `(run index, keyframe index)`.
@@ -308,10 +270,7 @@ pub fn interleave(runs: &[Run]) -> Vec<(usize, usize)> {
 /// Translation and rotation error (metres, degrees) between two relative poses.
 pub fn pose_error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
     let d = a.inv_mul(b);
-    (
-        d.translation.vector.norm(),
-        se3::so3_angle(&d.rotation).to_degrees(),
-    )
+    (d.translation.vector.norm(), se3::so3_angle(&d.rotation).to_degrees())
 }
 
 /// The world: landmarks around two 8 x 6 m rectangles side by side, and a copy of the landmarks within
@@ -323,11 +282,7 @@ fn fleet_world(seed: u64) -> World {
         [-4.0, -4.0, 0.0],
         [20.0, 10.0, 2.5],
         20_000,
-        Some((
-            Vector3::new(9.5, 0.0, 1.2),
-            1.5,
-            Vector3::new(8.0, 6.0, 0.0),
-        )),
+        Some((Vector3::new(9.5, 0.0, 1.2), 1.5, Vector3::new(8.0, 6.0, 0.0))),
     )
 }
 
@@ -338,47 +293,11 @@ fn fleet_runs(w: &World, seed: u64) -> Vec<Run> {
     // a: one and a half laps of the left rectangle; b: the same rectangle from another corner; c: the right
     // rectangle clockwise, sharing the side x = 8 (heading +y) with both. c starts 10 s earlier, so it sees
     // the copy of the patch before a reaches the shared side: the look-alike loops arrive before any merge.
-    let a = path(
-        &[
-            [0.0, 0.0],
-            [8.0, 0.0],
-            [8.0, 6.0],
-            [0.0, 6.0],
-            [0.0, 0.0],
-            [8.0, 0.0],
-            [8.0, 3.0],
-        ],
-        1.0,
-        step,
-        turn,
-    );
-    let b = path(
-        &[
-            [8.0, 6.0],
-            [0.0, 6.0],
-            [0.0, 0.0],
-            [8.0, 0.0],
-            [8.0, 6.0],
-            [4.0, 6.0],
-        ],
-        1.0,
-        step,
-        turn,
-    );
-    let c = path(
-        &[
-            [8.0, 0.0],
-            [8.0, 6.0],
-            [16.0, 6.0],
-            [16.0, 0.0],
-            [8.0, 0.0],
-            [8.0, 6.0],
-            [12.0, 6.0],
-        ],
-        1.0,
-        step,
-        turn,
-    );
+    let a =
+        path(&[[0.0, 0.0], [8.0, 0.0], [8.0, 6.0], [0.0, 6.0], [0.0, 0.0], [8.0, 0.0], [8.0, 3.0]], 1.0, step, turn);
+    let b = path(&[[8.0, 6.0], [0.0, 6.0], [0.0, 0.0], [8.0, 0.0], [8.0, 6.0], [4.0, 6.0]], 1.0, step, turn);
+    let c =
+        path(&[[8.0, 0.0], [8.0, 6.0], [16.0, 6.0], [16.0, 0.0], [8.0, 0.0], [8.0, 6.0], [12.0, 6.0]], 1.0, step, turn);
     vec![
         simulate("a", w, a, 0.0, 0.5, &noise, 1 + 10 * seed),
         simulate("b", w, b, 0.17, 0.5, &noise, 2 + 10 * seed),

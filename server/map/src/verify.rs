@@ -158,25 +158,16 @@ pub fn verify(
             c_nodes.push(v.nodes.and_then(|n| n.get(i).copied()).unwrap_or(0));
         }
     }
-    let use_nodes = query.nodes.is_some()
-        && candidate.iter().all(|(_, v)| v.nodes.is_some())
-        && config.match_level > 0;
+    let use_nodes = query.nodes.is_some() && candidate.iter().all(|(_, v)| v.nodes.is_some()) && config.match_level > 0;
     let mut by_node: std::collections::HashMap<u32, Vec<u32>> = std::collections::HashMap::new();
     for (j, &n) in c_nodes.iter().enumerate() {
-        by_node
-            .entry(if use_nodes { n } else { 0 })
-            .or_default()
-            .push(j as u32);
+        by_node.entry(if use_nodes { n } else { 0 }).or_default().push(j as u32);
     }
     // best query match per candidate point: (distance, query index)
     let mut best_for_cand: Vec<(u32, u32)> = vec![(u32::MAX, u32::MAX); c_desc.len()];
     let n_query = query.descriptors.len().min(query.points.len());
     for i in 0..n_query {
-        let node = if use_nodes {
-            query.nodes.and_then(|n| n.get(i).copied()).unwrap_or(0)
-        } else {
-            0
-        };
+        let node = if use_nodes { query.nodes.and_then(|n| n.get(i).copied()).unwrap_or(0) } else { 0 };
         let Some(list) = by_node.get(&node) else {
             continue;
         };
@@ -281,10 +272,7 @@ pub fn verify(
         return Err(Rejection::LowInlierRatio);
     }
     let inv = 1.0 / best.len() as f64;
-    let centroid = best
-        .iter()
-        .fold(Vector3::zeros(), |acc, &k| acc + matches[k].0)
-        * inv;
+    let centroid = best.iter().fold(Vector3::zeros(), |acc, &k| acc + matches[k].0) * inv;
     let mut cov = Matrix3::zeros();
     for &k in &best {
         let d = matches[k].0 - centroid;
@@ -305,11 +293,7 @@ pub fn verify(
         })
         .sum();
     let rms = (sq * inv).sqrt();
-    let information = information(
-        best.iter().map(|&k| matches[k].1),
-        rms.max(config.sigma_floor),
-        config,
-    );
+    let information = information(best.iter().map(|&k| matches[k].1), rms.max(config.sigma_floor), config);
     Ok(Verified {
         t_query_cand: best_t,
         inliers: best.len(),
@@ -323,18 +307,13 @@ pub fn verify(
 }
 
 /// `Omega = (H^-1 + C_floor)^-1` (see the module docs); `cand_points` in the candidate frame.
-fn information(
-    cand_points: impl Iterator<Item = Vector3<f64>>,
-    sigma: f64,
-    config: &VerifyConfig,
-) -> Matrix6<f64> {
+fn information(cand_points: impl Iterator<Item = Vector3<f64>>, sigma: f64, config: &VerifyConfig) -> Matrix6<f64> {
     let mut h = Matrix6::zeros();
     let w = 1.0 / (sigma * sigma);
     for p in cand_points {
         let ph = hat(&p);
         let mut j = nalgebra::Matrix3x6::zeros();
-        j.fixed_view_mut::<3, 3>(0, 0)
-            .copy_from(&Matrix3::identity());
+        j.fixed_view_mut::<3, 3>(0, 0).copy_from(&Matrix3::identity());
         j.fixed_view_mut::<3, 3>(0, 3).copy_from(&(-ph));
         h += j.transpose() * j * w;
     }
@@ -389,15 +368,7 @@ pub fn view_consistency(
     let (p2, f2) = directed(b.0, a, t_a_b, config);
     let (predicted, found) = (p1 + p2, f1 + f2);
     let enough = predicted >= config.view_min_predicted.max(1);
-    ViewConsistency {
-        predicted,
-        found,
-        ratio: if enough {
-            found as f64 / predicted as f64
-        } else {
-            0.0
-        },
-    }
+    ViewConsistency { predicted, found, ratio: if enough { found as f64 / predicted as f64 } else { 0.0 } }
 }
 
 /// Points of `src`'s keyframe (its first view) predicted in and found by `dst`; `t_dst_src` moves `src`
@@ -427,19 +398,12 @@ fn directed(
     // cover the search ball.
     let cell = (config.view_radius + config.view_radius_per_m * z_max).max(1e-3);
     let key = |p: &Vector3<f64>| -> [i64; 3] {
-        [
-            (p.x / cell).floor() as i64,
-            (p.y / cell).floor() as i64,
-            (p.z / cell).floor() as i64,
-        ]
+        [(p.x / cell).floor() as i64, (p.y / cell).floor() as i64, (p.z / cell).floor() as i64]
     };
     let mut pts: Vec<(Vector3<f64>, &Descriptor)> = Vec::new();
     for (t, v) in dviews {
         for i in 0..v.descriptors.len().min(v.points.len()) {
-            pts.push((
-                t.transform_point(&Point3::from(v.points[i])).coords,
-                &v.descriptors[i],
-            ));
+            pts.push((t.transform_point(&Point3::from(v.points[i])).coords, &v.descriptors[i]));
         }
     }
     let mut grid: std::collections::HashMap<[i64; 3], Vec<u32>> = std::collections::HashMap::new();
@@ -448,9 +412,7 @@ fn directed(
     }
     let (w, h) = (f64::from(cam.width), f64::from(cam.height));
     for i in 0..sv.descriptors.len().min(sv.points.len()) {
-        let p = t_dst_src
-            .transform_point(&Point3::from(sv.points[i]))
-            .coords;
+        let p = t_dst_src.transform_point(&Point3::from(sv.points[i])).coords;
         if !(p.z >= z_min && p.z <= z_max) {
             continue;
         }
@@ -471,9 +433,7 @@ fn directed(
                     };
                     for &j in list {
                         let (q, d) = pts[j as usize];
-                        if (q - p).norm() <= r
-                            && hamming(&sv.descriptors[i], d) <= config.view_hamming
-                        {
+                        if (q - p).norm() <= r && hamming(&sv.descriptors[i], d) <= config.view_hamming {
                             hit = true;
                             break 'cells;
                         }

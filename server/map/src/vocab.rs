@@ -48,10 +48,7 @@ pub const MAX_LEVELS: usize = 8;
 #[derive(Debug, thiserror::Error)]
 pub enum VocabError {
     #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        source: std::io::Error,
-    },
+    Io { path: PathBuf, source: std::io::Error },
     #[error("not a vocabulary file (bad magic)")]
     BadMagic,
     #[error("vocabulary format version {0}, this build reads version {VOCAB_VERSION}")]
@@ -115,12 +112,7 @@ pub struct TrainParams {
 
 impl Default for TrainParams {
     fn default() -> Self {
-        Self {
-            k: 10,
-            levels: 4,
-            seed: 1,
-            max_iterations: 10,
-        }
+        Self { k: 10, levels: 4, seed: 1, max_iterations: 10 }
     }
 }
 
@@ -143,21 +135,12 @@ pub struct Vocabulary {
 
 impl Vocabulary {
     /// Trains a vocabulary on the descriptors of `documents` (one entry per training keyframe).
-    pub fn train(
-        documents: &[Vec<Descriptor>],
-        params: &TrainParams,
-    ) -> Result<Vocabulary, VocabError> {
+    pub fn train(documents: &[Vec<Descriptor>], params: &TrainParams) -> Result<Vocabulary, VocabError> {
         if !(2..=MAX_K).contains(&params.k) {
-            return Err(VocabError::Params(format!(
-                "k must be 2..={MAX_K}, got {}",
-                params.k
-            )));
+            return Err(VocabError::Params(format!("k must be 2..={MAX_K}, got {}", params.k)));
         }
         if !(1..=MAX_LEVELS).contains(&params.levels) {
-            return Err(VocabError::Params(format!(
-                "levels must be 1..={MAX_LEVELS}, got {}",
-                params.levels
-            )));
+            return Err(VocabError::Params(format!("levels must be 1..={MAX_LEVELS}, got {}", params.levels)));
         }
         let used = documents.iter().filter(|d| !d.is_empty()).count();
         if used < 2 {
@@ -203,9 +186,7 @@ impl Vocabulary {
             }
         }
         if v.child_count[0] == 0 {
-            return Err(VocabError::Params(
-                "the descriptors are all equal: nothing to split into words".into(),
-            ));
+            return Err(VocabError::Params("the descriptors are all equal: nothing to split into words".into()));
         }
         v.number_words();
         // Document frequencies.
@@ -222,11 +203,7 @@ impl Vocabulary {
         }
         let n = f64::from(v.documents);
         for (w, &count) in df.iter().enumerate() {
-            v.idf[w] = if count == 0 {
-                n.ln() as f32
-            } else {
-                (n / f64::from(count)).ln() as f32
-            };
+            v.idf[w] = if count == 0 { n.ln() as f32 } else { (n / f64::from(count)).ln() as f32 };
         }
         Ok(v)
     }
@@ -305,11 +282,7 @@ impl Vocabulary {
     /// [`Vocabulary::transform`] plus, per descriptor, the node at depth `level` (1 = the root's children)
     /// on its path, or its leaf when the path ends above that depth. Features of two keyframes can then be
     /// matched within equal nodes only, as DBoW2's direct index does. Level 0 gives the root (node 0) for all.
-    pub fn transform_with_nodes(
-        &self,
-        descriptors: &[Descriptor],
-        level: usize,
-    ) -> (BowVector, Vec<u32>) {
+    pub fn transform_with_nodes(&self, descriptors: &[Descriptor], level: usize) -> (BowVector, Vec<u32>) {
         let mut weights: Vec<(u32, f32)> = Vec::with_capacity(descriptors.len());
         let mut nodes = Vec::with_capacity(descriptors.len());
         for d in descriptors {
@@ -377,8 +350,7 @@ impl Vocabulary {
             )));
         }
         let u16_at = |o: usize| u16::from_le_bytes([bytes[o], bytes[o + 1]]);
-        let u32_at =
-            |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
+        let u32_at = |o: usize| u32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]);
         let version = u16_at(4);
         if version != VOCAB_VERSION {
             return Err(VocabError::Version(version));
@@ -392,9 +364,7 @@ impl Vocabulary {
         // The largest complete tree bounds the node count before anything is allocated.
         let max_nodes: usize = (0..=levels).map(|l| k.pow(l as u32)).sum();
         if count == 0 || count > max_nodes {
-            return Err(VocabError::Corrupt(format!(
-                "{count} nodes for k = {k}, levels = {levels}"
-            )));
+            return Err(VocabError::Corrupt(format!("{count} nodes for k = {k}, levels = {levels}")));
         }
         let body = &bytes[..bytes.len() - 8];
         let stored = u64::from_le_bytes(std::array::from_fn(|j| bytes[bytes.len() - 8 + j]));
@@ -411,8 +381,7 @@ impl Vocabulary {
         };
         let mut idf = Vec::new();
         let mut o = HEADER_LEN;
-        let truncated =
-            |n: usize| VocabError::Truncated(format!("file ends inside node {n} of {count}"));
+        let truncated = |n: usize| VocabError::Truncated(format!("file ends inside node {n} of {count}"));
         for n in 0..count {
             if o + 33 > body.len() {
                 return Err(truncated(n));
@@ -425,12 +394,7 @@ impl Vocabulary {
                 if o + 4 > body.len() {
                     return Err(truncated(n));
                 }
-                idf.push(f32::from_le_bytes([
-                    body[o],
-                    body[o + 1],
-                    body[o + 2],
-                    body[o + 3],
-                ]));
+                idf.push(f32::from_le_bytes([body[o], body[o + 1], body[o + 2], body[o + 3]]));
                 o += 4;
             }
         }
@@ -438,23 +402,14 @@ impl Vocabulary {
             // A file cut short loses its real checksum, so the last 8 bytes read are node data.
             let found = fnv1a64(body);
             return if found != stored {
-                Err(VocabError::Checksum {
-                    found,
-                    expected: stored,
-                })
+                Err(VocabError::Checksum { found, expected: stored })
             } else {
-                Err(VocabError::Corrupt(format!(
-                    "{} bytes after the last node",
-                    body.len() - o
-                )))
+                Err(VocabError::Corrupt(format!("{} bytes after the last node", body.len() - o)))
             };
         }
         let found = fnv1a64(body);
         if found != stored {
-            return Err(VocabError::Checksum {
-                found,
-                expected: stored,
-            });
+            return Err(VocabError::Checksum { found, expected: stored });
         }
         let mut next = 1usize;
         for n in 0..count {
@@ -462,19 +417,13 @@ impl Vocabulary {
             // Leaves keep 0, as training leaves them.
             v.first_child.push(if c == 0 { 0 } else { next as u32 });
             if c > k {
-                return Err(VocabError::Corrupt(format!(
-                    "node {n} has {c} children, k = {k}"
-                )));
+                return Err(VocabError::Corrupt(format!("node {n} has {c} children, k = {k}")));
             }
             if c > 0 && usize::from(v.depth[n]) >= levels {
-                return Err(VocabError::Corrupt(format!(
-                    "node {n} is below the last level"
-                )));
+                return Err(VocabError::Corrupt(format!("node {n} is below the last level")));
             }
             if next + c > count {
-                return Err(VocabError::Corrupt(format!(
-                    "node {n}'s children lie beyond the {count} nodes"
-                )));
+                return Err(VocabError::Corrupt(format!("node {n}'s children lie beyond the {count} nodes")));
             }
             for child in next..next + c {
                 v.depth[child] = v.depth[n] + 1;
@@ -482,19 +431,13 @@ impl Vocabulary {
             next += c;
         }
         if next != count {
-            return Err(VocabError::Corrupt(format!(
-                "{} nodes are nobody's child",
-                count - next
-            )));
+            return Err(VocabError::Corrupt(format!("{} nodes are nobody's child", count - next)));
         }
         if count == 1 {
             return Err(VocabError::Corrupt("the root has no children".into()));
         }
         if let Some(w) = idf.iter().position(|x| !(x.is_finite() && *x >= 0.0)) {
-            return Err(VocabError::Corrupt(format!(
-                "word {w} has weight {}",
-                idf[w]
-            )));
+            return Err(VocabError::Corrupt(format!("word {w} has weight {}", idf[w])));
         }
         v.number_words();
         v.idf = idf;
@@ -502,17 +445,11 @@ impl Vocabulary {
     }
 
     pub fn save(&self, path: &Path) -> Result<(), VocabError> {
-        std::fs::write(path, self.to_bytes()).map_err(|source| VocabError::Io {
-            path: path.to_path_buf(),
-            source,
-        })
+        std::fs::write(path, self.to_bytes()).map_err(|source| VocabError::Io { path: path.to_path_buf(), source })
     }
 
     pub fn load(path: &Path) -> Result<Vocabulary, VocabError> {
-        let bytes = std::fs::read(path).map_err(|source| VocabError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let bytes = std::fs::read(path).map_err(|source| VocabError::Io { path: path.to_path_buf(), source })?;
         Self::from_bytes(&bytes)
     }
 }
@@ -539,13 +476,7 @@ fn majority(all: &[Descriptor], members: &[u32]) -> Descriptor {
     }
     let half = members.len() as u32;
     std::array::from_fn(|byte| {
-        (0..8).fold(0u8, |acc, bit| {
-            if 2 * counts[byte * 8 + bit] > half {
-                acc | (1 << bit)
-            } else {
-                acc
-            }
-        })
+        (0..8).fold(0u8, |acc, bit| if 2 * counts[byte * 8 + bit] > half { acc | (1 << bit) } else { acc })
     })
 }
 
@@ -558,12 +489,8 @@ fn k_majority(
     rng: &mut ChaCha8Rng,
 ) -> Vec<(Descriptor, Vec<u32>)> {
     // k-means++ seeding with squared Hamming distances.
-    let mut centres: Vec<Descriptor> =
-        vec![all[members[rng.random_range(0..members.len())] as usize]];
-    let mut nearest: Vec<u32> = members
-        .iter()
-        .map(|&i| hamming(&all[i as usize], &centres[0]))
-        .collect();
+    let mut centres: Vec<Descriptor> = vec![all[members[rng.random_range(0..members.len())] as usize]];
+    let mut nearest: Vec<u32> = members.iter().map(|&i| hamming(&all[i as usize], &centres[0])).collect();
     // Greedy k-means++ (as scikit-learn does it): of a few seeds drawn by squared distance, the one that
     // lowers the potential most; plain k-means++ too often puts two seeds into one tight cluster.
     let trials = 2 + (k as f64).ln() as usize;
@@ -584,11 +511,8 @@ fn k_majority(
                 }
             }
             let c = all[members[pick] as usize];
-            let updated: Vec<u32> = members
-                .iter()
-                .zip(&nearest)
-                .map(|(&i, &n)| n.min(hamming(&all[i as usize], &c)))
-                .collect();
+            let updated: Vec<u32> =
+                members.iter().zip(&nearest).map(|(&i, &n)| n.min(hamming(&all[i as usize], &c))).collect();
             let potential: f64 = updated.iter().map(|&d| f64::from(d * d)).sum();
             if best.as_ref().is_none_or(|b| potential < b.0) {
                 best = Some((potential, c, updated));
@@ -642,11 +566,7 @@ fn k_majority(
     for (j, &c) in assignment.iter().enumerate() {
         groups[c].push(members[j]);
     }
-    centres
-        .into_iter()
-        .zip(groups)
-        .filter(|(_, g)| !g.is_empty())
-        .collect()
+    centres.into_iter().zip(groups).filter(|(_, g)| !g.is_empty()).collect()
 }
 
 #[cfg(test)]

@@ -18,17 +18,11 @@ fn shipped_file_is_the_defaults() {
         .map(|l| l.split('=').next().unwrap().trim())
         .collect();
     let defaults = toml::to_string(&MapperConfig::default()).unwrap();
-    let default_keys: Vec<&str> = defaults
-        .lines()
-        .filter(|l| l.contains('='))
-        .map(|l| l.split('=').next().unwrap().trim())
-        .collect();
+    let default_keys: Vec<&str> =
+        defaults.lines().filter(|l| l.contains('=')).map(|l| l.split('=').next().unwrap().trim()).collect();
     assert_eq!(keys_in_file.len(), default_keys.len());
     for k in default_keys {
-        assert!(
-            keys_in_file.contains(&k),
-            "{k} is not documented in configs/mapping.toml"
-        );
+        assert!(keys_in_file.contains(&k), "{k} is not documented in configs/mapping.toml");
     }
 }
 
@@ -36,17 +30,11 @@ fn shipped_file_is_the_defaults() {
 fn unknown_keys_and_bad_values_are_errors() {
     assert!(MapperConfig::parse("").unwrap() == MapperConfig::default());
     let e = MapperConfig::parse("[verify]\nmin_inlier = 3\n").unwrap_err();
-    assert!(
-        matches!(e, ConfigError::Parse { .. }) && e.to_string().contains("min_inlier"),
-        "{e}"
-    );
+    assert!(matches!(e, ConfigError::Parse { .. }) && e.to_string().contains("min_inlier"), "{e}");
     let e = MapperConfig::parse("[nope]\n").unwrap_err();
     assert!(e.to_string().contains("nope"), "{e}");
     let e = MapperConfig::parse("[points]\nvoxel_size = 0.0\n").unwrap_err();
-    assert!(
-        matches!(&e, ConfigError::Invalid { key, .. } if key == "points.voxel_size"),
-        "{e}"
-    );
+    assert!(matches!(&e, ConfigError::Invalid { key, .. } if key == "points.voxel_size"), "{e}");
     let c = MapperConfig::parse("[merge]\nmin_independent_distance = 2.5\n").unwrap();
     assert_eq!(c.merge.min_independent_distance, 2.5);
     assert_eq!(c.verify, MapperConfig::default().verify);

@@ -31,12 +31,7 @@ fn clustered(clusters: usize, per: usize, flip: f64, seed: u64) -> Clustered {
 #[test]
 fn words_separate_clustered_descriptors() {
     let (flat, docs, labels) = clustered(8, 200, 0.05, 3);
-    let params = TrainParams {
-        k: 8,
-        levels: 3,
-        seed: 7,
-        max_iterations: 10,
-    };
+    let params = TrainParams { k: 8, levels: 3, seed: 7, max_iterations: 10 };
     let v = Vocabulary::train(&docs, &params).unwrap();
     // Level 1: every cluster lands in one node, and different clusters in different nodes.
     let (_, nodes) = v.transform_with_nodes(&flat, 1);
@@ -73,33 +68,16 @@ fn words_separate_clustered_descriptors() {
 
 fn trained() -> Vocabulary {
     let (_, docs, _) = clustered(30, 40, 0.1, 5);
-    Vocabulary::train(
-        &docs,
-        &TrainParams {
-            k: 6,
-            levels: 3,
-            seed: 1,
-            max_iterations: 8,
-        },
-    )
-    .unwrap()
+    Vocabulary::train(&docs, &TrainParams { k: 6, levels: 3, seed: 1, max_iterations: 8 }).unwrap()
 }
 
 #[test]
 fn file_round_trips_and_training_is_deterministic() {
     let v = trained();
     let bytes = v.to_bytes();
-    println!(
-        "vocab words={} nodes={} bytes={}",
-        v.num_words(),
-        v.num_nodes(),
-        bytes.len()
-    );
+    println!("vocab words={} nodes={} bytes={}", v.num_words(), v.num_nodes(), bytes.len());
     assert!(v.num_words() > 30);
-    assert!(
-        Vocabulary::from_bytes(&bytes).unwrap() == v,
-        "round trip changed the vocabulary"
-    );
+    assert!(Vocabulary::from_bytes(&bytes).unwrap() == v, "round trip changed the vocabulary");
     assert!(trained().to_bytes() == bytes, "same seed, same vocabulary");
     let path = std::env::temp_dir().join(format!("af-map-vocab-{}.afbw", std::process::id()));
     v.save(&path).unwrap();
@@ -109,49 +87,29 @@ fn file_round_trips_and_training_is_deterministic() {
     let mut rng = ChaCha8Rng::seed_from_u64(2);
     let descs: Vec<[u8; 32]> = (0..100).map(|_| random_descriptor(&mut rng)).collect();
     assert_eq!(loaded.transform(&descs), v.transform(&descs));
-    assert!(matches!(
-        Vocabulary::load(std::path::Path::new("/nonexistent/vocab")),
-        Err(VocabError::Io { .. })
-    ));
+    assert!(matches!(Vocabulary::load(std::path::Path::new("/nonexistent/vocab")), Err(VocabError::Io { .. })));
 }
 
 #[test]
 fn damaged_files_are_refused() {
     let bytes = trained().to_bytes();
-    assert!(matches!(
-        Vocabulary::from_bytes(b"NOPE"),
-        Err(VocabError::BadMagic)
-    ));
-    assert!(matches!(
-        Vocabulary::from_bytes(&[]),
-        Err(VocabError::BadMagic)
-    ));
+    assert!(matches!(Vocabulary::from_bytes(b"NOPE"), Err(VocabError::BadMagic)));
+    assert!(matches!(Vocabulary::from_bytes(&[]), Err(VocabError::BadMagic)));
     let mut version = bytes.clone();
     version[4] = 9;
-    assert!(matches!(
-        Vocabulary::from_bytes(&version),
-        Err(VocabError::Version(9))
-    ));
+    assert!(matches!(Vocabulary::from_bytes(&version), Err(VocabError::Version(9))));
     // Every truncation and every single flipped byte after the magic is an error, never a panic.
     for len in 4..bytes.len() {
         let r = Vocabulary::from_bytes(&bytes[..len]);
         assert!(
-            matches!(
-                r,
-                Err(VocabError::Truncated(_)
-                    | VocabError::Checksum { .. }
-                    | VocabError::Corrupt(_))
-            ),
+            matches!(r, Err(VocabError::Truncated(_) | VocabError::Checksum { .. } | VocabError::Corrupt(_))),
             "length {len}: {r:?}"
         );
     }
     for i in (6..bytes.len()).step_by(7) {
         let mut b = bytes.clone();
         b[i] ^= 0x10;
-        assert!(
-            Vocabulary::from_bytes(&b).is_err(),
-            "flipped byte {i} accepted"
-        );
+        assert!(Vocabulary::from_bytes(&b).is_err(), "flipped byte {i} accepted");
     }
     let mut extra = bytes.clone();
     extra.insert(bytes.len() - 8, 0);
@@ -162,34 +120,16 @@ fn damaged_files_are_refused() {
 fn training_rejects_bad_parameters() {
     let (_, docs, _) = clustered(4, 10, 0.1, 1);
     assert!(matches!(
-        Vocabulary::train(
-            &docs,
-            &TrainParams {
-                k: 1,
-                ..Default::default()
-            }
-        ),
+        Vocabulary::train(&docs, &TrainParams { k: 1, ..Default::default() }),
         Err(VocabError::Params(_))
     ));
     assert!(matches!(
-        Vocabulary::train(
-            &docs,
-            &TrainParams {
-                levels: 0,
-                ..Default::default()
-            }
-        ),
+        Vocabulary::train(&docs, &TrainParams { levels: 0, ..Default::default() }),
         Err(VocabError::Params(_))
     ));
-    assert!(matches!(
-        Vocabulary::train(&docs[..1], &TrainParams::default()),
-        Err(VocabError::TooFewDocuments(1))
-    ));
+    assert!(matches!(Vocabulary::train(&docs[..1], &TrainParams::default()), Err(VocabError::TooFewDocuments(1))));
     // Identical descriptors everywhere cannot be split into words.
     let same = vec![vec![[7u8; 32]; 5]; 3];
-    assert!(matches!(
-        Vocabulary::train(&same, &TrainParams::default()),
-        Err(VocabError::Params(_))
-    ));
+    assert!(matches!(Vocabulary::train(&same, &TrainParams::default()), Err(VocabError::Params(_))));
     assert_eq!(hamming(&[0; 32], &[1; 32]), 32);
 }

@@ -529,7 +529,6 @@ fn index<T: PartialEq>(v: &mut Vec<T>, x: T) -> usize {
     }
 }
 
-
 async fn map(State(state): State<ApiState>, q: Result<Query<HashMap<String, String>>, QueryRejection>) -> ApiResult {
     let mut p = Params::new(q)?;
     let format = p.choice("format", &["json", "ply"])?;

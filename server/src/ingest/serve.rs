@@ -91,8 +91,8 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         Some(crate::mapping::prepare(&args.vocab, mapping_options(args, &config)?).context("preparing the mapping")?)
     };
     let api_parts = if config.api.enabled {
-        let listener = api::bind(&config.api.listen)
-            .with_context(|| format!("binding the HTTP API to {}", config.api.listen))?;
+        let listener =
+            api::bind(&config.api.listen).with_context(|| format!("binding the HTTP API to {}", config.api.listen))?;
         Some((listener, ApiState::from_config(&config)?))
     } else {
         None
@@ -150,7 +150,9 @@ fn mapping_options(args: &ServeArgs, config: &ServerConfig) -> anyhow::Result<Ma
     let default = Path::new("configs/mapping.toml");
     let mapper = match &args.mapping {
         Some(p) => MapperConfig::load(p).with_context(|| format!("loading {}", p.display()))?,
-        None if default.is_file() => MapperConfig::load(default).with_context(|| format!("loading {}", default.display()))?,
+        None if default.is_file() => {
+            MapperConfig::load(default).with_context(|| format!("loading {}", default.display()))?
+        }
         None => MapperConfig::default(),
     };
     let mut options = MappingOptions { config: mapper, ..MappingOptions::default() };

@@ -130,7 +130,13 @@ impl Room {
                         for k in 0..3 {
                             let lo = 2.0 * nv[k] * size[k] - qv[k] * size[k];
                             let hi = lo + size[k];
-                            let g = if hi < 0.0 { -hi } else if lo > size[k] { lo - size[k] } else { 0.0 };
+                            let g = if hi < 0.0 {
+                                -hi
+                            } else if lo > size[k] {
+                                lo - size[k]
+                            } else {
+                                0.0
+                            };
                             gap2 += g * g;
                         }
                         if gap2.sqrt() > reach {
@@ -273,7 +279,13 @@ pub trait PairGeometry: Sync {
 
 /// Simulates what the microphones record of a dry `signal` (pascals at 1 m) through the room, with the tail
 /// responses `tail` (from [`Room::tail`]). Returns one channel per microphone, as long as the signal.
-pub fn propagate(room: &Room, block: usize, signal: &[f64], geometry: &dyn PairGeometry, tail: &(usize, Vec<Vec<f64>>)) -> Vec<Vec<f32>> {
+pub fn propagate(
+    room: &Room,
+    block: usize,
+    signal: &[f64],
+    geometry: &dyn PairGeometry,
+    tail: &(usize, Vec<Vec<f64>>),
+) -> Vec<Vec<f32>> {
     let n = signal.len();
     let m = geometry.mics(0.0).len();
     let mut out = vec![vec![0.0f64; n]; m];

@@ -10,9 +10,9 @@ use std::path::{Path, PathBuf};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
+use crate::SimError;
 use crate::rng::{self, Purpose};
 use crate::scenario::{SourceConfig, SourceKind};
-use crate::SimError;
 
 /// Reference pressure of the dB SPL scale, pascals.
 pub const P_REF: f64 = 20e-6;
@@ -58,7 +58,9 @@ pub fn read_mono(path: &Path, fs: u32) -> Result<Vec<f64>, SimError> {
     let spec = r.spec();
     let ch = spec.channels.max(1) as usize;
     let raw: Vec<f64> = match spec.sample_format {
-        hound::SampleFormat::Float => r.samples::<f32>().map(|s| s.map(|v| v as f64)).collect::<Result<_, _>>().map_err(err)?,
+        hound::SampleFormat::Float => {
+            r.samples::<f32>().map(|s| s.map(|v| v as f64)).collect::<Result<_, _>>().map_err(err)?
+        }
         hound::SampleFormat::Int => {
             let scale = 1.0 / (1u64 << (spec.bits_per_sample.clamp(1, 32) - 1)) as f64;
             r.samples::<i32>().map(|s| s.map(|v| v as f64 * scale)).collect::<Result<_, _>>().map_err(err)?
@@ -168,7 +170,15 @@ pub fn gate(intervals: &[[f64; 2]], t: f64) -> f64 {
 }
 
 /// Generates `n` samples at `fs` of source `cfg` (the scenario's `index`-th source), in pascals at 1 m.
-pub fn generate(cfg: &SourceConfig, index: u64, n: usize, fs: f64, seed: u64, host: &Host, speech: &SpeechBank) -> Result<Vec<f64>, String> {
+pub fn generate(
+    cfg: &SourceConfig,
+    index: u64,
+    n: usize,
+    fs: f64,
+    seed: u64,
+    host: &Host,
+    speech: &SpeechBank,
+) -> Result<Vec<f64>, String> {
     let mut r = rng::stream(seed, Purpose::Signal, index, 0);
     let mut x = match cfg.kind {
         SourceKind::Motor => motor(cfg, n, fs, &mut r, host),
@@ -342,7 +352,8 @@ fn beep(cfg: &SourceConfig, n: usize, fs: f64) -> Vec<f64> {
 /// Fills the source's on intervals (or the whole time) with random utterances separated by pauses.
 fn recorded_speech(cfg: &SourceConfig, n: usize, fs: f64, r: &mut ChaCha8Rng, bank: &SpeechBank) -> Vec<f64> {
     let mut out = vec![0.0; n];
-    let spans: Vec<[f64; 2]> = if cfg.intervals.is_empty() { vec![[0.0, n as f64 / fs]] } else { cfg.intervals.clone() };
+    let spans: Vec<[f64; 2]> =
+        if cfg.intervals.is_empty() { vec![[0.0, n as f64 / fs]] } else { cfg.intervals.clone() };
     for span in spans {
         let mut t = span[0] + rng::uniform_in(r, 0.0, 0.2);
         while t < span[1] {
@@ -376,7 +387,8 @@ const VOWELS: [[f64; 3]; 6] = [
 fn synthetic_speech(cfg: &SourceConfig, n: usize, fs: f64, r: &mut ChaCha8Rng) -> Vec<f64> {
     let f0_base = cfg.frequency.unwrap_or(120.0);
     let mut out = vec![0.0; n];
-    let spans: Vec<[f64; 2]> = if cfg.intervals.is_empty() { vec![[0.0, n as f64 / fs]] } else { cfg.intervals.clone() };
+    let spans: Vec<[f64; 2]> =
+        if cfg.intervals.is_empty() { vec![[0.0, n as f64 / fs]] } else { cfg.intervals.clone() };
     for span in spans {
         let mut t = span[0] + rng::uniform_in(r, 0.0, 0.2);
         while t < span[1] - 0.3 {

@@ -198,10 +198,18 @@ impl Room {
                                     (1 - 2 * py) as f64 * src[1] + 2.0 * ny as f64 * l[1],
                                     (1 - 2 * pz) as f64 * src[2] + 2.0 * nz as f64 * l[2],
                                 ];
-                                let refl = (nx - px).abs() + nx.abs() + (ny - py).abs() + ny.abs() + (nz - pz).abs() + nz.abs();
+                                let refl = (nx - px).abs()
+                                    + nx.abs()
+                                    + (ny - py).abs()
+                                    + ny.abs()
+                                    + (nz - pz).abs()
+                                    + nz.abs();
                                 let gain_r = beta.powi(refl as i32);
                                 for (m, mic) in mics.iter().enumerate() {
-                                    let d = ((img[0] - mic[0]).powi(2) + (img[1] - mic[1]).powi(2) + (img[2] - mic[2]).powi(2)).sqrt();
+                                    let d = ((img[0] - mic[0]).powi(2)
+                                        + (img[1] - mic[1]).powi(2)
+                                        + (img[2] - mic[2]).powi(2))
+                                    .sqrt();
                                     if d > max_dist {
                                         continue;
                                     }
@@ -235,7 +243,14 @@ pub fn convolve(x: &[f64], h: &[f64]) -> Vec<f64> {
 
 /// Reverberant microphone signals of `src` placed at azimuth `az_deg`, distance `dist` from an array centred
 /// at `centre` (the mic frame's axes are the room's).
-pub fn reverberant(room: &Room, geometry: &ArrayGeometry, centre: [f64; 3], az_deg: f64, dist: f64, src: &[f64]) -> Vec<Vec<f64>> {
+pub fn reverberant(
+    room: &Room,
+    geometry: &ArrayGeometry,
+    centre: [f64; 3],
+    az_deg: f64,
+    dist: f64,
+    src: &[f64],
+) -> Vec<Vec<f64>> {
     let a = az_deg.to_radians();
     let s = [centre[0] + dist * a.cos(), centre[1] + dist * a.sin(), centre[2]];
     let mics: Vec<[f64; 3]> =
