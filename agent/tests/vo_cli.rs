@@ -101,10 +101,13 @@ fn generated_sequence_is_tracked_and_written() {
     assert_eq!(field(&text, "vo frames", "lost"), 0.0);
     assert_eq!(field(&text, "vo frames", "epochs"), 1.0);
     assert_eq!(field(&text, "vo frames", "mask_mean"), 0.0);
-    // Millimetre-level odometry on exact renderings (the path covers about 0.35 m and 20 degrees).
-    let rmse = field(&text, "vo ate_rmse", "ate_rmse");
-    assert!(rmse < 0.01, "ATE {rmse}");
+    // Millimetre-level odometry on exact renderings (the path covers about 0.35 m and 20 degrees), graded
+    // here from the rendered poses, not from the figure the tool prints.
     let traj = af_common::tum::read_tum(&out).unwrap();
+    let truth: Vec<_> = room_path(40);
+    let gt = af_common::tum::Trajectory::from_parts(traj.stamps().to_vec(), truth).unwrap();
+    let rmse = af_common::metrics::ate(&gt, &traj, &Default::default()).unwrap().stats.rmse;
+    assert!(rmse < 0.01, "ATE {rmse}");
     assert_eq!(traj.len(), 40);
     assert!((traj.stamps()[0] - 100.0).abs() < 1e-9);
     let kfs = af_common::tum::read_tum(&kf).unwrap();
@@ -227,7 +230,12 @@ fn seven_scenes_accuracy() {
     assert!(o.status.success(), "{}", stderr(&o));
     let text = stdout(&o);
     assert_eq!(field(&text, "vo frames", "lost"), 0.0, "{text}");
-    let rmse = field(&text, "vo ate_rmse", "ate_rmse");
+    // Graded from the dataset's own poses, not from the figure the tool prints.
+    let gt = af_common::dataset::Dataset::open(&ds).unwrap().ground_truth();
+    let traj = af_common::tum::read_tum(&out).unwrap();
+    let eval = af_common::metrics::ate(&gt, &traj, &Default::default()).unwrap();
+    assert_eq!(eval.associations.len(), 200, "every estimated frame must have its true pose");
+    let rmse = eval.stats.rmse;
     eprintln!("7-Scenes frames 0-199: ATE rmse {rmse:.4} m");
     assert!(rmse < 0.05, "ATE {rmse}");
     let _ = std::fs::remove_dir_all(&dir);

@@ -20,18 +20,40 @@ pub fn data_root() -> Option<PathBuf> {
     cwd.ancestors().map(|a| a.join("shared").join("data")).find(|p| p.is_dir())
 }
 
-/// Path of `rel` under the data root, if it exists. Tests call this and skip, with a message naming
-/// `AF_DATA`, when it returns `None`.
+/// Name of the switch (set by CI) under which a test whose real data is missing fails instead of skipping.
+pub const REQUIRE_ENV: &str = "AF_REQUIRE_DATA";
+
+/// Whether [`REQUIRE_ENV`] is set to anything but empty or `0`.
+pub fn data_required() -> bool {
+    std::env::var(REQUIRE_ENV).is_ok_and(|v| !v.is_empty() && v != "0")
+}
+
+/// Path of `rel` under the data root, if it exists; quiet, for programs that can do without it.
+pub fn locate(rel: impl AsRef<Path>) -> Option<PathBuf> {
+    let rel = rel.as_ref();
+    data_root().map(|root| root.join(rel)).filter(|p| p.exists())
+}
+
+/// Path of `rel` under the data root, for tests. When it is missing, the test skips with a message naming
+/// `AF_DATA`, or, with `AF_REQUIRE_DATA=1` (as CI runs), panics: a test that cannot run its checks must not
+/// pass where the data is supposed to be.
 pub fn data_path(rel: impl AsRef<Path>) -> Option<PathBuf> {
     let rel = rel.as_ref();
-    match data_root() {
-        Some(root) if root.join(rel).exists() => Some(root.join(rel)),
-        _ => {
-            eprintln!(
-                "skipping: real data {} not found; set {DATA_ENV} to the shared data folder (default ../shared/data)",
-                rel.display()
-            );
-            None
-        }
+    if let Some(p) = locate(rel) {
+        return Some(p);
     }
+    let msg = format!(
+        "real data {} not found; set {DATA_ENV} to the shared data folder (default ../shared/data)",
+        rel.display()
+    );
+    missing(&msg);
+    None
+}
+
+/// Reports a missing test prerequisite (data, a browser): panics under [`REQUIRE_ENV`], else prints loudly.
+pub fn missing(what: &str) {
+    if data_required() {
+        panic!("{what} ({REQUIRE_ENV} is set, so this fails instead of skipping)");
+    }
+    eprintln!("SKIPPING: {what}");
 }

@@ -369,7 +369,7 @@ fn check(case: &Case, got: [f64; 6], pairs: usize, tol: f64) {
 fn run_cases(filter: impl Fn(&Case) -> bool) {
     let mut ran = 0;
     for case in CASES.iter().filter(|c| filter(c)) {
-        let Some((gt, est)) = paths(case) else { return };
+        let Some((gt, est)) = paths(case) else { continue };
         let s = compute(case, &gt, &est);
         check(case, [s.rmse, s.mean, s.median, s.std, s.min, s.max], s.pairs, TIGHT);
         ran += 1;
@@ -409,7 +409,7 @@ fn eval_af_eval_binary_matches_evo() {
     ];
     for suffix in selected {
         let case = CASES.iter().find(|c| c.evo.ends_with(suffix)).expect("selected case exists");
-        let Some((gt, est)) = paths(case) else { return };
+        let Some((gt, est)) = paths(case) else { continue };
         let (sub, delta) = match case.metric {
             Metric::Ate => ("ate", None),
             Metric::Rpe(d) => ("rpe", Some(d)),

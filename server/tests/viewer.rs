@@ -55,8 +55,8 @@ fn attribute(dom: &str, name: &str) -> String {
 #[test]
 fn viewer_draws_the_map_trajectories_ground_truth_and_loops() {
     let Some(browser) = chromium() else {
-        eprintln!(
-            "skipping the viewer test: no Chromium at /usr/bin/chromium (apt-get install chromium, or set CHROMIUM)"
+        af_common::data::missing(
+            "the viewer test needs Chromium at /usr/bin/chromium (apt-get install chromium, or set CHROMIUM)",
         );
         return;
     };

@@ -1090,6 +1090,6 @@ impl LoadedScenario {
         if local.exists() {
             return Some(local);
         }
-        af_common::data::data_path(p)
+        af_common::data::locate(p)
     }
 }

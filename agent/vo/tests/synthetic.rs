@@ -14,6 +14,7 @@ fn tracks_a_rendered_room_to_millimetres() {
     let mut gt = Trajectory::new();
     let mut est = Trajectory::new();
     let mut lost = 0;
+    let mut states = Vec::new();
     for (i, t_world_cam) in path.iter().enumerate() {
         let (gray, depth) = scene.render(&cam, t_world_cam);
         let stamp = i as f64 / 30.0;
@@ -22,6 +23,7 @@ fn tracks_a_rendered_room_to_millimetres() {
             lost += 1;
         }
         assert_eq!(r.epoch, 0);
+        states.push(r.state);
         gt.push(stamp, *t_world_cam).unwrap();
         est.push(stamp, r.t_odom_cam).unwrap();
     }
@@ -35,5 +37,7 @@ fn tracks_a_rendered_room_to_millimetres() {
     );
     assert!(e.stats.rmse < 0.01, "ATE rmse {}", e.stats.rmse);
     assert!(tracker.keyframes().len() >= 3);
-    assert!(matches!(TrackState::Tracked, s if s.is_tracked()));
+    // The first frame starts the map; on exact renderings nothing is ever lost and found again.
+    assert_eq!(states[0], TrackState::Initialised);
+    assert!(!states.contains(&TrackState::Relocalised), "{states:?}");
 }

@@ -38,7 +38,7 @@ fn check<P: GraphPose<D>, const D: usize>(name: &str, mut graph: PoseGraph<P, D>
 #[test]
 fn benchmark_graphs_reach_the_gtsam_optimum() {
     for (rel, initial, optimum) in REFERENCES {
-        let Some(path) = data_path(rel) else { return };
+        let Some(path) = data_path(rel) else { continue };
         match load(&path).unwrap().graph {
             AnyGraph::Se3(g) => check(rel, g, initial, optimum),
             AnyGraph::Se2(g) => check(rel, g, initial, optimum),

@@ -27,7 +27,7 @@ fn distributed_mapper_robots_merge_into_one_graph() {
     ];
     for (rel, robots, nodes, edges, initial, optimum) in cases {
         let Some((mut g, loaded)) = se3(rel) else {
-            return;
+            continue;
         };
         assert_eq!((g.num_nodes(), g.num_edges()), (nodes, edges), "{rel}");
         assert!(loaded.duplicates_dropped > 0, "inter-robot edges are listed by both robots");

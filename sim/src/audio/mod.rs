@@ -58,7 +58,7 @@ impl<'w> AudioScene<'w> {
         let needs_speech = world.sources.iter().any(|s| s.config.kind == SourceKind::Speech);
         let dir = match &a.speech_dir {
             Some(d) => Some(loaded.base_dir.join(d)),
-            None if needs_speech => af_common::data::data_path("audio/speech"),
+            None if needs_speech => af_common::data::locate("audio/speech"),
             None => None,
         };
         let bank = match &dir {
