@@ -7,23 +7,26 @@ use std::time::{Duration, Instant};
 
 use af_agent::fusion::hello_from_calibration;
 use af_agent::fusion::peers::PeerBox;
-use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, replay_with};
+use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, replay_dataset};
 use af_agent::link::Link;
 use af_agent::link::stream::load_agent_config;
-use af_common::dataset::{Dataset, OpenOptions};
+use af_common::dataset::TumOptions;
 use af_common::protocol::{Keyframe, KeyframeId, Pose};
 use af_common::tum;
 use af_vo::FrameResult;
 use anyhow::{Context, Result, bail};
 
-use crate::vo_cmd::{load_config, load_ssl};
+use crate::vo_cmd::{load_config, load_ssl, open_dataset};
 use nalgebra::Isometry3;
 
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// Dataset folder of this robot (the AcousticFusion layout or 7-Scenes).
+    /// Dataset folder of this robot (the AcousticFusion layout, 7-Scenes or TUM RGB-D; see --camera,
+    /// --calibration).
     #[arg(long)]
     dataset: PathBuf,
+    #[command(flatten)]
+    tum: TumOptions,
     /// Fleet link configuration.
     #[arg(long, default_value = "configs/agent.toml")]
     config: PathBuf,
@@ -148,20 +151,20 @@ pub fn run(args: &RunArgs) -> Result<()> {
     if !(args.speed.is_finite() && args.speed >= 0.0) {
         bail!("--speed must be a non-negative number (0: as fast as possible)");
     }
-    let dataset = Dataset::open_with(&args.dataset, &OpenOptions::default())
-        .with_context(|| format!("opening {}", args.dataset.display()))?;
-    let cal = dataset.calibration().clone();
-    let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
-    let config =
-        load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &args.connect, args.outbox.as_deref())?;
     let opts = ReplayOptions {
         mode: args.mask,
         config: load_config(args.vo_config.as_deref())?,
         ssl: load_ssl(args.ssl_config.as_deref())?,
         frames: None,
+        tum: args.tum.clone(),
         live_peers: true,
         score_masks: false,
     };
+    let dataset = open_dataset("af-agent run", &args.dataset, &opts.open_options())?;
+    let cal = dataset.calibration().clone();
+    let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
+    let config =
+        load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &args.connect, args.outbox.as_deref())?;
     let link =
         Link::start(config, hello_from_calibration(&cal, "dataset replay")).context("starting the fleet link")?;
     if let Some(last) = link.last_keyframe_id() {
@@ -188,7 +191,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         keyframes: 0,
         last_progress: Instant::now(),
     };
-    let result = replay_with(&args.dataset, &opts, &mut hooks);
+    let result = replay_dataset(&dataset, &opts, &mut hooks);
     let keyframes = hooks.keyframes;
     let r = match result {
         Ok(r) => r,

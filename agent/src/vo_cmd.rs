@@ -7,9 +7,9 @@ use std::time::Instant;
 
 use af_agent::fusion::hello_from_calibration;
 use af_agent::fusion::replay::{
-    FrameRecord, MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, gray_from_rgb, replay_with,
+    FrameRecord, MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, gray_from_rgb, replay_dataset,
 };
-use af_common::dataset::{Dataset, FrameRange, OpenOptions};
+use af_common::dataset::{Dataset, FrameRange, OpenOptions, TumOptions};
 use af_common::metrics::{EvalOptions, ate};
 use af_common::protocol::log::LogWriter;
 use af_common::protocol::{Keyframe, KeyframeId, Limits};
@@ -24,9 +24,12 @@ const DEFAULT_SSL: &str = "configs/ssl.toml";
 
 #[derive(clap::Args)]
 pub struct VoArgs {
-    /// Dataset folder: the AcousticFusion layout (calibration.toml, rgb.txt, depth.txt, ...) or 7-Scenes.
+    /// Dataset folder: the AcousticFusion layout (calibration.toml, rgb.txt, depth.txt, ...), 7-Scenes or
+    /// TUM RGB-D (rgb.txt, depth.txt, no calibration.toml; see --camera, --calibration).
     #[arg(long)]
     dataset: PathBuf,
+    #[command(flatten)]
+    tum: TumOptions,
     /// Output trajectory, TUM format: T_odom_cam for every frame.
     #[arg(long)]
     out: PathBuf,
@@ -82,6 +85,8 @@ pub struct VoBenchArgs {
     /// Dataset to take the frames from; without it a textured room is rendered.
     #[arg(long)]
     dataset: Option<PathBuf>,
+    #[command(flatten)]
+    tum: TumOptions,
     /// Number of frames.
     #[arg(long, default_value_t = 300)]
     frames: usize,
@@ -111,6 +116,15 @@ pub(crate) fn load_ssl(path: Option<&Path>) -> Result<af_ssl::SslConfig> {
     }
 }
 
+/// Opens a dataset for a command and tells the user how it was read (a guessed TUM camera, skipped frames).
+pub(crate) fn open_dataset(command: &str, dir: &Path, options: &OpenOptions) -> Result<Dataset> {
+    let ds = Dataset::open_with(dir, options).with_context(|| format!("opening {}", dir.display()))?;
+    for note in ds.notes() {
+        eprintln!("{command}: {note}");
+    }
+    Ok(ds)
+}
+
 pub fn run(args: &VoArgs) -> Result<()> {
     let config = load_config(args.config.as_deref())?;
     let ssl = load_ssl(args.ssl_config.as_deref())?;
@@ -119,19 +133,19 @@ pub fn run(args: &VoArgs) -> Result<()> {
         config,
         ssl,
         frames: args.frames,
+        tum: args.tum.clone(),
         live_peers: false,
         score_masks: args.score_masks,
     };
+    let ds = open_dataset("af-agent vo", &args.dataset, &opts.open_options())?;
     let mut hooks = LogHooks(None);
     if let Some(path) = &args.log {
-        let ds = Dataset::open_with(&args.dataset, &OpenOptions { frames: args.frames, ..OpenOptions::default() })?;
         let cal = ds.calibration();
         let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
         let hello = hello_from_calibration(cal, "dataset replay");
         hooks.0 = Some(LogWriter::create(path, &robot, &hello, &Limits::default())?);
     }
-    let r = replay_with(&args.dataset, &opts, &mut hooks)
-        .with_context(|| format!("replaying {}", args.dataset.display()))?;
+    let r = replay_dataset(&ds, &opts, &mut hooks).with_context(|| format!("replaying {}", args.dataset.display()))?;
     if let Some(w) = hooks.0.take() {
         w.finish()?;
     }
@@ -208,7 +222,11 @@ fn bench_frames(args: &VoBenchArgs) -> Result<(Pinhole, f64, f64, Vec<BenchFrame
     }
     match &args.dataset {
         Some(dir) => {
-            let ds = Dataset::open_with(dir, &OpenOptions::default())?;
+            let ds = open_dataset(
+                "af-agent vo-bench",
+                dir,
+                &OpenOptions { tum: args.tum.clone(), ..OpenOptions::default() },
+            )?;
             let cal = ds.calibration();
             let cam = Pinhole::from_intrinsics(&cal.camera);
             let n = args.frames.min(ds.len());

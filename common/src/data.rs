@@ -20,15 +20,32 @@ pub fn data_root() -> Option<PathBuf> {
     cwd.ancestors().map(|a| a.join("shared").join("data")).find(|p| p.is_dir())
 }
 
+/// Name of the environment variable that turns missing real data from a skip into a failure (`1`), for CI
+/// machines that are meant to have the data.
+pub const REQUIRE_ENV: &str = "AF_REQUIRE_DATA";
+
+/// Whether [`REQUIRE_ENV`] is set to `1`.
+pub fn data_required() -> bool {
+    std::env::var_os(REQUIRE_ENV).is_some_and(|v| v == "1")
+}
+
 /// Path of `rel` under the data root, if it exists. Tests call this and skip, with a message naming
-/// `AF_DATA`, when it returns `None`.
+/// `AF_DATA`, when it returns `None`; with `AF_REQUIRE_DATA=1` a missing file panics instead, so that the
+/// test fails rather than passes without having run.
 pub fn data_path(rel: impl AsRef<Path>) -> Option<PathBuf> {
     let rel = rel.as_ref();
     match data_root() {
         Some(root) if root.join(rel).exists() => Some(root.join(rel)),
         _ => {
+            assert!(
+                !data_required(),
+                "real data {} not found and {REQUIRE_ENV}=1; set {DATA_ENV} to the shared data folder \
+                 (default ../shared/data)",
+                rel.display()
+            );
             eprintln!(
-                "skipping: real data {} not found; set {DATA_ENV} to the shared data folder (default ../shared/data)",
+                "SKIPPING (test not run): real data {} not found; set {DATA_ENV} to the shared data folder (default \
+                 ../shared/data), and {REQUIRE_ENV}=1 to make this a failure",
                 rel.display()
             );
             None

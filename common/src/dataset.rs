@@ -1,5 +1,5 @@
-//! RGB-D(+audio) datasets: the per-robot folder af-sim writes and af-agent replays, the 7-Scenes layout, and
-//! fleets of robots.
+//! RGB-D(+audio) datasets: the per-robot folder af-sim writes and af-agent replays, the 7-Scenes and TUM RGB-D
+//! layouts, and fleets of robots.
 //!
 //! # The AcousticFusion layout (one folder per robot)
 //! - `calibration.toml` ([`Calibration`]): intrinsics, depth scale, microphones, `T_cam_mic`, robot id.
@@ -15,12 +15,19 @@
 //! - `sources.csv` (optional ground truth): header `time_s,source,azimuth_deg,distance_m,in_view`, one row
 //!   per active sound source per frame; azimuth in the mic frame, counter-clockwise from +x, in (-180, 180].
 //!
+//! # Other layouts
+//! - Microsoft 7-Scenes ([`seven_scenes`]): `frame-NNNNNN.{color.jpg,depth.png,pose.txt}`, 30 Hz.
+//! - TUM RGB-D ([`tum_rgbd`]): `rgb.txt`, `depth.txt`, optional `groundtruth.txt`, depth 5000 per metre, no
+//!   calibration file (intrinsics from [`TumOptions`]). A TUM folder with a `calibration.toml` added is read
+//!   as our layout, which it then is.
+//!
 //! A fleet root holds `fleet.toml` ([`FleetConfig`]) and the robot folders it lists.
 //!
 //! # Reading
 //! [`Dataset::open`] detects the layout ([`Layout`]), checks every file the lists name exists, associates
-//! colour and depth by nearest timestamp (within [`OpenOptions::max_dt`], one-to-one), and attaches
-//! ground-truth poses. Images are decoded on demand by [`Dataset::frame`], which checks their type and size.
+//! colour and depth by nearest timestamp (within [`OpenOptions::max_dt`], one-to-one; for TUM RGB-D exactly as
+//! TUM's `associate.py`, [`tum_rgbd::associate`]), and attaches ground-truth poses. [`Dataset::notes`] says
+//! what the user should know about how a folder was read (a guessed camera, skipped frames). Images are decoded on demand by [`Dataset::frame`], which checks their type and size.
 //!
 //! Depth is handed out in metres as `f32` ([`DepthImage`]), with 0.0 for "no measurement": every consumer
 //! wants metres, and 0 (rather than NaN) keeps comparisons and sorting well-defined while still failing any
@@ -33,6 +40,7 @@
 mod image_io;
 pub mod seven_scenes;
 mod text;
+pub mod tum_rgbd;
 mod writer;
 
 use std::ops::Range;
@@ -45,6 +53,7 @@ use nalgebra::Isometry3;
 use crate::config::{self, Calibration, ConfigError, FleetConfig, FleetRobot};
 use crate::tum::{self, Trajectory, TumError};
 
+pub use tum_rgbd::{TumCamera, TumOptions};
 pub use writer::{DatasetWriter, write_fleet_config};
 
 /// Default maximum time difference (s) between associated colour, depth, mask and ground-truth stamps, as the
@@ -99,6 +108,18 @@ pub enum Layout {
     AcousticFusion,
     /// Microsoft 7-Scenes: `frame-NNNNNN.{color.jpg,depth.png,pose.txt}` and `camera-intrinsics.txt`.
     SevenScenes,
+    /// TUM RGB-D: `rgb.txt` and `depth.txt` without `calibration.toml`.
+    TumRgbd,
+}
+
+impl Layout {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::AcousticFusion => "AcousticFusion",
+            Self::SevenScenes => "7-Scenes",
+            Self::TumRgbd => "TUM RGB-D",
+        }
+    }
 }
 
 /// A contiguous selection of frames, as indices into the dataset's full associated frame sequence. Parsed
@@ -159,11 +180,14 @@ pub struct OpenOptions {
     pub frames: Option<FrameRange>,
     /// Replaces the calibration's robot id (pseudo-robots cut from one sequence need distinct ids).
     pub robot_id: Option<String>,
+    /// Where a TUM RGB-D folder's intrinsics come from; must be empty for the other layouts, which carry
+    /// their own.
+    pub tum: TumOptions,
 }
 
 impl Default for OpenOptions {
     fn default() -> Self {
-        Self { max_dt: DEFAULT_MAX_DT, frames: None, robot_id: None }
+        Self { max_dt: DEFAULT_MAX_DT, frames: None, robot_id: None, tum: TumOptions::default() }
     }
 }
 
@@ -309,6 +333,8 @@ pub struct Dataset {
     depth_invalid: Option<u16>,
     audio: Option<AudioTrack>,
     sources: Option<Vec<SourceRow>>,
+    /// What the user should know about how the dataset was read (e.g. a guessed camera).
+    notes: Vec<String>,
 }
 
 impl Dataset {
@@ -325,7 +351,18 @@ impl Dataset {
                 reason: format!("bad max_dt {}", options.max_dt),
             });
         }
-        let mut ds = match Self::detect(dir)? {
+        let layout = Self::detect(dir)?;
+        if layout != Layout::TumRgbd && !options.tum.is_empty() {
+            return Err(DatasetError::Layout {
+                dir: dir.to_path_buf(),
+                reason: format!(
+                    "--calibration and --camera apply to TUM RGB-D folders only; this is a {} folder, which \
+                     carries its own calibration",
+                    layout.as_str()
+                ),
+            });
+        }
+        let mut ds = match layout {
             Layout::AcousticFusion => Self::open_native(dir, options.max_dt)?,
             Layout::SevenScenes => {
                 let o = seven_scenes::open(dir)?;
@@ -338,6 +375,21 @@ impl Dataset {
                     depth_invalid: Some(u16::MAX),
                     audio: None,
                     sources: None,
+                    notes: Vec::new(),
+                }
+            }
+            Layout::TumRgbd => {
+                let o = tum_rgbd::open(dir, options.max_dt, &options.tum)?;
+                Self {
+                    dir: dir.to_path_buf(),
+                    layout: Layout::TumRgbd,
+                    calibration: o.calibration,
+                    sequence_len: o.frames.len(),
+                    frames: o.frames,
+                    depth_invalid: None,
+                    audio: None,
+                    sources: None,
+                    notes: o.notes,
                 }
             }
         };
@@ -367,12 +419,18 @@ impl Dataset {
         if seven_scenes::detect(dir) {
             return Ok(Layout::SevenScenes);
         }
+        if tum_rgbd::detect(dir) {
+            return Ok(Layout::TumRgbd);
+        }
         let hint = if dir.join(RGB_LIST).is_file() {
-            format!("{RGB_LIST} found but no {CALIBRATION_FILE}: add one (see configs/) to replay this folder")
+            format!(
+                "{RGB_LIST} found but no {DEPTH_LIST} (TUM RGB-D layout) and no {CALIBRATION_FILE} (AcousticFusion \
+                 layout)"
+            )
         } else {
             format!(
-                "not a dataset: no {CALIBRATION_FILE} (AcousticFusion layout) and no {} with \
-                 frame-NNNNNN.color.jpg (7-Scenes layout)",
+                "not a dataset: no {CALIBRATION_FILE} (AcousticFusion layout), no {} with \
+                 frame-NNNNNN.color.jpg (7-Scenes layout) and no {RGB_LIST} + {DEPTH_LIST} (TUM RGB-D layout)",
                 seven_scenes::INTRINSICS
             )
         };
@@ -431,6 +489,7 @@ impl Dataset {
             depth_invalid: None,
             audio,
             sources,
+            notes: Vec::new(),
         })
     }
 
@@ -442,7 +501,13 @@ impl Dataset {
         self.layout
     }
 
-    /// The calibration (read, or synthesised for 7-Scenes), with the robot id override applied.
+    /// How the dataset was read, for the user: the TUM camera and where its intrinsics came from, frames
+    /// without a depth image or ground truth. Empty for our own layout and 7-Scenes.
+    pub fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
+    /// The calibration (read, or synthesised for 7-Scenes and TUM RGB-D), with the robot id override applied.
     pub fn calibration(&self) -> &Calibration {
         &self.calibration
     }
@@ -667,8 +732,8 @@ impl Fleet {
     /// Like [`Fleet::open`] with association tolerance `max_dt` for every robot.
     ///
     /// The fleet file is the authority on who the robots are: a robot's `calibration.toml` must agree with
-    /// it on id, type and footprint (a disagreement means the folder belongs to another robot). A 7-Scenes
-    /// folder has no robot identity of its own, so it takes the fleet's.
+    /// it on id, type and footprint (a disagreement means the folder belongs to another robot). A 7-Scenes or
+    /// TUM RGB-D folder has no robot identity of its own, so it takes the fleet's.
     pub fn open_with(path: impl AsRef<Path>, max_dt: f64) -> Result<Self, DatasetError> {
         let path = path.as_ref();
         let file = if path.is_dir() { path.join(FLEET_FILE) } else { path.to_path_buf() };
@@ -682,10 +747,11 @@ impl Fleet {
                     reason: format!("robot[{i}] ({}) has no folder: replay needs its dataset", robot.id),
                 });
             };
-            let options = OpenOptions { max_dt, frames: None, robot_id: None };
+            let options = OpenOptions { max_dt, ..OpenOptions::default() };
             let mut dataset = Dataset::open_with(root.join(folder), &options)?;
             match dataset.layout {
-                Layout::SevenScenes => {
+                // Neither has a robot identity of its own (a TUM folder in a fleet uses its guessed camera).
+                Layout::SevenScenes | Layout::TumRgbd => {
                     let r = &mut dataset.calibration.robot;
                     r.id = robot.id.clone();
                     r.kind = robot.kind.clone();

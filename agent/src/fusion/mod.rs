@@ -26,5 +26,6 @@ pub use export::{KeyframeExporter, hello_from_calibration};
 pub use mask::Mask;
 pub use peers::{PeerBox, far_depth, project_box};
 pub use replay::{
-    MaskConfig, MaskMode, NoHooks, ReplayError, ReplayHooks, ReplayOptions, ReplayResult, VoConfig, replay, replay_with,
+    MaskConfig, MaskMode, NoHooks, ReplayError, ReplayHooks, ReplayOptions, ReplayResult, VoConfig, replay,
+    replay_dataset, replay_with,
 };

@@ -27,7 +27,7 @@ use std::sync::mpsc;
 use std::time::Instant;
 
 use af_common::config::{Calibration, Footprint};
-use af_common::dataset::{Dataset, DatasetError, Fleet, FrameRange, OpenOptions, RgbdFrame};
+use af_common::dataset::{Dataset, DatasetError, Fleet, FrameRange, OpenOptions, RgbdFrame, TumOptions};
 use af_common::protocol::{Keyframe, KeyframeId};
 use af_common::se3;
 use af_common::tum::{Trajectory, TrajectoryError};
@@ -197,11 +197,20 @@ pub struct ReplayOptions {
     pub ssl: SslConfig,
     /// Only these frames of the sequence.
     pub frames: Option<FrameRange>,
+    /// Intrinsics of a TUM RGB-D folder (`--calibration`, `--camera`).
+    pub tum: TumOptions,
     /// Peers come from [`ReplayHooks::peers`] (the live fleet state) instead of the sibling robots'
     /// ground truth.
     pub live_peers: bool,
     /// Score every frame's mask against the simulator's dynamic-object masks ([`MaskScore`]).
     pub score_masks: bool,
+}
+
+impl ReplayOptions {
+    /// How [`replay_with`] opens the dataset.
+    pub fn open_options(&self) -> OpenOptions {
+        OpenOptions { frames: self.frames, tum: self.tum.clone(), ..OpenOptions::default() }
+    }
 }
 
 /// What a replay reports to, and asks of, the agent around it. Offline (`af-agent vo`) nothing is needed;
@@ -401,15 +410,26 @@ pub fn replay(dir: &Path, opts: &ReplayOptions) -> Result<ReplayResult, ReplayEr
 
 /// Replays the dataset in `dir`, reporting to `hooks`.
 pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks) -> Result<ReplayResult, ReplayError> {
+    let dataset = Dataset::open_with(dir, &opts.open_options())?;
+    replay_dataset(&dataset, opts, hooks)
+}
+
+/// Replays a dataset already opened (with [`ReplayOptions::open_options`], so that the frame selection is
+/// `opts.frames`), reporting to `hooks`. The commands open it first to tell the user how it was read.
+pub fn replay_dataset(
+    dataset: &Dataset,
+    opts: &ReplayOptions,
+    hooks: &mut dyn ReplayHooks,
+) -> Result<ReplayResult, ReplayError> {
+    let dir = dataset.dir();
     let mode = opts.mode;
     let cfg = &opts.config;
-    let dataset = Dataset::open_with(dir, &OpenOptions { frames: opts.frames, ..OpenOptions::default() })?;
     let cal = dataset.calibration().clone();
     let cam = Pinhole::from_intrinsics(&cal.camera);
     let mode_err = |message: String| ReplayError::Mode { dir: dir.to_path_buf(), message };
 
     let mut ssl = if mode.uses_ssl() {
-        Some(SslStream::open(&dataset, &cal, &opts.ssl).map_err(|e| match e {
+        Some(SslStream::open(dataset, &cal, &opts.ssl).map_err(|e| match e {
             SslOpenError::Missing(m) => mode_err(m),
             SslOpenError::Ssl(e) => ReplayError::Ssl(e),
         })?)
@@ -424,7 +444,7 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
         depth_max: cal.depth.max,
     };
     let offline_peers = mode.uses_peers() && !opts.live_peers;
-    let peers = if offline_peers { peer_tracks(dir, &dataset)? } else { Vec::new() };
+    let peers = if offline_peers { peer_tracks(dir, dataset)? } else { Vec::new() };
     if offline_peers && !dataset.has_ground_truth() {
         return Err(mode_err(
             "--mask peers needs groundtruth.txt: offline, the robot's own camera pose comes from it".into(),
@@ -452,7 +472,7 @@ pub fn replay_with(dir: &Path, opts: &ReplayOptions, hooks: &mut dyn ReplayHooks
 
     let outcome: Result<(), ReplayError> = std::thread::scope(|scope| {
         let (tx, rx) = mpsc::sync_channel::<Result<(RgbdFrame, Option<GrayImage>), DatasetError>>(4);
-        let ds = &dataset;
+        let ds = dataset;
         scope.spawn(move || {
             for i in 0..ds.len() {
                 let item =

@@ -92,32 +92,43 @@ fn robot_id(dir: &Path) -> String {
         .ok()
         .and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
         .unwrap_or_default();
+    folder_id(&name).unwrap_or_else(|| "7scenes".to_string())
+}
+
+/// `name` mapped into the robot-id alphabet and cut to its length limit; `None` if nothing is left.
+pub(crate) fn folder_id(name: &str) -> Option<String> {
     let id: String = name
         .chars()
         .map(|c| if c.is_ascii_alphanumeric() || c == '_' || c == '-' { c } else { '_' })
         .take(32)
         .collect();
-    if is_valid_id(&id) { id } else { "7scenes".to_string() }
+    is_valid_id(&id).then_some(id)
 }
 
 /// The calibration a 7-Scenes folder implies: its intrinsics, millimetre depth, no microphones, and a hand-held
-/// Kinect v1 as the "robot" (a box the size of the sensor centred on the camera, base axes x forward, y left,
-/// z up).
+/// Kinect v1 as the "robot".
 fn calibration(dir: &Path, size: (u32, u32), k: (f64, f64, f64, f64)) -> Calibration {
+    handheld_kinect(robot_id(dir), size, k, 1000.0)
+}
+
+/// A hand-held Kinect v1 (7-Scenes, TUM RGB-D) as the "robot": a box the size of the sensor centred on the
+/// camera, base axes x forward, y left, z up; intrinsics `k = (fx, fy, cx, cy)`, `scale` raw depth units per
+/// metre, no microphones.
+pub(crate) fn handheld_kinect(id: String, size: (u32, u32), k: (f64, f64, f64, f64), scale: f64) -> Calibration {
     // cam (x right, y down, z forward) -> base (x forward, y left, z up): base x = cam z, y = -cam x, z = -cam y.
     let r_base_cam = Rotation3::from_matrix_unchecked(Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0));
     let t_base_cam = Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_rotation_matrix(&r_base_cam));
     Calibration {
         robot: RobotConfig {
-            id: robot_id(dir),
+            id,
             kind: "handheld".to_string(),
             footprint: Footprint { size: [0.07, 0.28, 0.07], center: Some([0.0, 0.0, 0.0]) },
             t_base_cam: PoseConfig::from_isometry(&t_base_cam),
         },
         camera: CameraIntrinsics { width: size.0, height: size.1, fx: k.0, fy: k.1, cx: k.2, cy: k.3 },
-        // Kinect v1 depth: reliable from about 0.4 m; 7-Scenes stores millimetres, so 65.5 m is the encoding
-        // limit, and nothing past ~8 m is real.
-        depth: DepthConfig { scale: 1000.0, min: 0.4, max: 8.0 },
+        // Kinect v1 depth: reliable from about 0.4 m; nothing past ~8 m is real (7-Scenes' millimetres could
+        // encode 65.5 m, TUM's 1/5000 m 13.1 m).
+        depth: DepthConfig { scale, min: 0.4, max: 8.0 },
         microphones: None,
         t_cam_mic: None,
     }
