@@ -21,12 +21,16 @@ use nalgebra::Isometry3;
 
 #[derive(clap::Args)]
 pub struct RunArgs {
-    /// Dataset folder of this robot (the AcousticFusion layout, 7-Scenes or TUM RGB-D; see --camera,
-    /// --calibration).
+    /// Dataset of this robot: a folder (the AcousticFusion layout, 7-Scenes or TUM RGB-D; see --camera,
+    /// --calibration) or a rosbag2 MCAP recording (see --topics).
     #[arg(long)]
     dataset: PathBuf,
     #[command(flatten)]
     tum: TumOptions,
+    /// rosbag2 recordings only: topic map (configs/ros2-topics.toml documents the keys). Default: the Azure
+    /// Kinect ROS driver's topics.
+    #[arg(long)]
+    topics: Option<PathBuf>,
     /// Fleet link configuration.
     #[arg(long, default_value = "configs/agent.toml")]
     config: PathBuf,
@@ -157,6 +161,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         ssl: load_ssl(args.ssl_config.as_deref())?,
         frames: None,
         tum: args.tum.clone(),
+        topics: args.topics.clone(),
         live_peers: true,
         score_masks: false,
     };

@@ -24,12 +24,17 @@ const DEFAULT_SSL: &str = "configs/ssl.toml";
 
 #[derive(clap::Args)]
 pub struct VoArgs {
-    /// Dataset folder: the AcousticFusion layout (calibration.toml, rgb.txt, depth.txt, ...), 7-Scenes or
-    /// TUM RGB-D (rgb.txt, depth.txt, no calibration.toml; see --camera, --calibration).
+    /// Dataset: a folder in the AcousticFusion layout (calibration.toml, rgb.txt, depth.txt, ...), 7-Scenes or
+    /// TUM RGB-D (rgb.txt, depth.txt, no calibration.toml; see --camera, --calibration), or a rosbag2
+    /// recording in MCAP storage (a .mcap file or a bag folder with metadata.yaml; see --topics).
     #[arg(long)]
     dataset: PathBuf,
     #[command(flatten)]
     tum: TumOptions,
+    /// rosbag2 recordings only: topic map (configs/ros2-topics.toml documents the keys). Default: the Azure
+    /// Kinect ROS driver's topics.
+    #[arg(long)]
+    topics: Option<PathBuf>,
     /// Output trajectory, TUM format: T_odom_cam for every frame.
     #[arg(long)]
     out: PathBuf,
@@ -87,6 +92,10 @@ pub struct VoBenchArgs {
     dataset: Option<PathBuf>,
     #[command(flatten)]
     tum: TumOptions,
+    /// rosbag2 recordings only: topic map (configs/ros2-topics.toml documents the keys). Default: the Azure
+    /// Kinect ROS driver's topics.
+    #[arg(long)]
+    topics: Option<PathBuf>,
     /// Number of frames.
     #[arg(long, default_value_t = 300)]
     frames: usize,
@@ -134,6 +143,7 @@ pub fn run(args: &VoArgs) -> Result<()> {
         ssl,
         frames: args.frames,
         tum: args.tum.clone(),
+        topics: args.topics.clone(),
         live_peers: false,
         score_masks: args.score_masks,
     };
@@ -225,7 +235,7 @@ fn bench_frames(args: &VoBenchArgs) -> Result<(Pinhole, f64, f64, Vec<BenchFrame
             let ds = open_dataset(
                 "af-agent vo-bench",
                 dir,
-                &OpenOptions { tum: args.tum.clone(), ..OpenOptions::default() },
+                &OpenOptions { tum: args.tum.clone(), topics: args.topics.clone(), ..OpenOptions::default() },
             )?;
             let cal = ds.calibration();
             let cam = Pinhole::from_intrinsics(&cal.camera);

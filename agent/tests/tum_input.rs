@@ -178,3 +178,169 @@ fn tum_copy_of_seven_scenes_gives_the_folder_trajectory() {
     let o = agent(&["run", "--dataset", &p(&seq_dir), "--camera", "fr1"]);
     assert!(stderr(&o).contains("TUM RGB-D folders only"), "{}", stderr(&o));
 }
+
+/// The Python environment with rosbags, mcap, pillow and numpy (created on first use; AF_ROS_VENV overrides the
+/// default /var/cache/af-ros-venv).
+fn ros_python() -> PathBuf {
+    let venv = std::env::var_os("AF_ROS_VENV").map_or_else(|| PathBuf::from("/var/cache/af-ros-venv"), PathBuf::from);
+    let python = venv.join("bin/python");
+    let ready = |p: &Path| {
+        Command::new(p).args(["-c", "import rosbags, mcap, PIL, numpy"]).output().is_ok_and(|o| o.status.success())
+    };
+    if !ready(&python) {
+        eprintln!("creating {} with the PyPI packages rosbags, mcap, pillow, numpy", venv.display());
+        let ok = |c: &mut Command| assert!(c.status().expect("runs").success(), "{c:?} failed");
+        ok(Command::new("python3").args(["-m", "venv"]).arg(&venv));
+        ok(Command::new(venv.join("bin/pip")).args(["install", "--quiet", "rosbags", "mcap", "pillow", "numpy"]));
+        assert!(ready(&python), "{} still lacks the packages", python.display());
+    }
+    python
+}
+
+/// Runs agent/tests/support/write_bag.py on the TUM copy.
+fn write_bag(python: &Path, tum: &Path, out: &Path, k: (f64, f64, f64, f64), extra: &[&str]) {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/write_bag.py");
+    let o = Command::new(python)
+        .arg(script)
+        .args(["--tum", tum.to_str().unwrap(), "--out", out.to_str().unwrap(), "--intrinsics"])
+        .args([k.0, k.1, k.2, k.3].map(|v| v.to_string()))
+        .args(extra)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "write_bag.py {extra:?}: {}", stderr(&o));
+}
+
+#[test]
+fn mcap_bags_of_seven_scenes_give_the_folder_trajectory() {
+    let Some(seq_dir) = af_common::data::data_path("rgbd/7scenes-redkitchen-a") else { return };
+    let seq = Dataset::open(&seq_dir).unwrap();
+    let python = ros_python();
+    let s = Scratch::new("bags");
+    let tum_dir = s.0.join("tum");
+    write_tum_copy(&seq, &tum_dir);
+    let c = seq.calibration().camera;
+    let k = (c.fx, c.fy, c.cx, c.cy);
+    let p = |p: &Path| p.to_str().unwrap().to_string();
+    // A bag folder written by rosbags (bgr8 colour, 16UC1 millimetres, PoseStamped ground truth), and one .mcap
+    // file written by the mcap package with zstd chunks (bgra8, 32FC1 metres).
+    let folder_bag = s.0.join("redkitchen_bag");
+    write_bag(&python, &tum_dir, &folder_bag, k, &["--writer", "rosbags"]);
+    let file_bag = s.0.join("redkitchen.mcap");
+    write_bag(
+        &python,
+        &tum_dir,
+        &file_bag,
+        k,
+        &["--writer", "mcap", "--color-encoding", "bgra8", "--depth-encoding", "32FC1"],
+    );
+    let topics = s.0.join("topics.toml");
+    std::fs::write(&topics, "ground_truth = \"/mocap/pose\"\n").unwrap();
+
+    let folder_out = s.0.join("folder.txt");
+    let o = agent(&["vo", "--dataset", &p(&seq_dir), "--mask", "none", "--out", &p(&folder_out)]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let gt = seq.ground_truth();
+    let a = read_tum(&folder_out).unwrap();
+    let opts = EvalOptions::default();
+    let ea = ate(&gt, &a, &opts).unwrap().stats;
+    assert!(ea.rmse < 0.06, "ATE {} m", ea.rmse);
+    for (name, bag, extra) in [
+        ("rosbags bag folder", &folder_bag, vec!["--topics".to_string(), p(&topics)]),
+        ("mcap file", &file_bag, vec![]),
+    ] {
+        let out = s.0.join(format!("{}.txt", bag.file_name().unwrap().to_string_lossy()));
+        let mut args = vec!["vo".to_string(), "--dataset".into(), p(bag), "--mask".into(), "none".into()];
+        args.extend(["--out".to_string(), p(&out)]);
+        args.extend(extra);
+        let o = agent(&args.iter().map(String::as_str).collect::<Vec<_>>());
+        assert!(o.status.success(), "{name}: {}", stderr(&o));
+        assert!(stderr(&o).contains("rosbag2: 500 frames") || seq.len() != 500, "{name}: {}", stderr(&o));
+        let b = read_tum(&out).unwrap();
+        assert_eq!(b.len(), a.len(), "{name}");
+        // Header stamps carry nanoseconds: the frames are at the folder's stamps to 1 ns.
+        assert!(a.stamps().iter().zip(b.stamps()).all(|(x, y)| (x - y).abs() < 1e-9), "{name}");
+        let eb = ate(&gt, &b, &opts).unwrap().stats;
+        let (dt, dr) = max_pose_difference(&a, &b);
+        eprintln!(
+            "{name}: ATE folder {:.6} m, bag {:.6} m ({} pairs), |difference| {:.3e} m; largest pose difference \
+             {dt:.3e} m, {dr:.3e} rad",
+            ea.rmse,
+            eb.rmse,
+            eb.pairs,
+            (ea.rmse - eb.rmse).abs()
+        );
+        assert_eq!(ea.pairs, eb.pairs, "{name}");
+        assert!((ea.rmse - eb.rmse).abs() <= 1e-9, "{name}: ATE {} vs {}", ea.rmse, eb.rmse);
+        assert!(dt <= 1e-9, "{name}: trajectories differ by {dt} m");
+    }
+    // The bag's own ground truth (PoseStamped) is the folder's, at the same frames.
+    let bag = Dataset::open_with(
+        &folder_bag,
+        &af_common::dataset::OpenOptions { topics: Some(topics.clone()), ..Default::default() },
+    )
+    .unwrap();
+    let bgt = bag.ground_truth();
+    assert_eq!(bgt.len(), gt.len());
+    let (dt, _) = max_pose_difference(&gt, &bgt);
+    assert!(dt < 1e-12, "ground truth from /mocap/pose differs by {dt} m");
+}
+
+#[test]
+fn broken_bags_fail_clearly() {
+    let Some(seq_dir) = af_common::data::data_path("rgbd/7scenes-redkitchen-a") else { return };
+    let seq = Dataset::open_with(
+        &seq_dir,
+        &af_common::dataset::OpenOptions { frames: Some("0-4".parse().unwrap()), ..Default::default() },
+    )
+    .unwrap();
+    let python = ros_python();
+    let s = Scratch::new("broken-bags");
+    let tum_dir = s.0.join("tum");
+    write_tum_copy(&seq, &tum_dir);
+    let k = (585.0, 585.0, 320.0, 240.0);
+    let p = |p: &Path| p.to_str().unwrap().to_string();
+    let vo = |bag: &Path, extra: &[&str]| {
+        let mut args = vec!["vo", "--dataset", bag.to_str().unwrap(), "--out", "/dev/null"];
+        args.extend(extra);
+        let o = agent(&args);
+        assert!(!o.status.success(), "{} must fail", bag.display());
+        stderr(&o)
+    };
+    let good = s.0.join("good.mcap");
+    write_bag(&python, &tum_dir, &good, k, &["--writer", "mcap"]);
+    assert!(Dataset::open(&good).is_ok_and(|d| d.len() == 5));
+
+    // A topic the bag does not have: named, with what the bag has instead.
+    let topics = s.0.join("topics.toml");
+    std::fs::write(&topics, "color = \"/camera/color/image_raw\"\n").unwrap();
+    let e = vo(&good, &["--topics", &p(&topics)]);
+    assert!(
+        e.contains("/camera/color/image_raw") && e.contains("not in the bag") && e.contains("/rgb/image_raw"),
+        "{e}"
+    );
+    let no_depth = s.0.join("no_depth.mcap");
+    write_bag(&python, &tum_dir, &no_depth, k, &["--writer", "mcap", "--skip-topic", "/depth_to_rgb/image_raw"]);
+    let e = vo(&no_depth, &[]);
+    assert!(e.contains("/depth_to_rgb/image_raw") && e.contains("depth in the topic map"), "{e}");
+
+    // An encoding the reader does not take.
+    let mono = s.0.join("mono.mcap");
+    write_bag(&python, &tum_dir, &mono, k, &["--writer", "mcap", "--color-encoding", "mono8"]);
+    let e = vo(&mono, &[]);
+    assert!(e.contains("\"mono8\" is not supported") && e.contains("rgb8, bgr8, bgra8"), "{e}");
+
+    // A truncated recording (the recorder killed mid-write): no footer, no summary.
+    let bytes = std::fs::read(&good).unwrap();
+    let cut = s.0.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let e = vo(&cut, &[]);
+    assert!(e.contains("cut.mcap") && e.contains("truncated"), "{e}");
+
+    // sqlite3 storage is out of scope and says so.
+    let meta = s.0.join("sqlite_bag");
+    std::fs::create_dir_all(&meta).unwrap();
+    std::fs::write(meta.join("metadata.yaml"), "rosbag2_bagfile_information:\n  storage_identifier: sqlite3\n")
+        .unwrap();
+    let e = vo(&meta, &[]);
+    assert!(e.contains("sqlite3") && e.contains("ros2 bag convert"), "{e}");
+}

@@ -20,6 +20,8 @@
 //! - TUM RGB-D ([`tum_rgbd`]): `rgb.txt`, `depth.txt`, optional `groundtruth.txt`, depth 5000 per metre, no
 //!   calibration file (intrinsics from [`TumOptions`]). A TUM folder with a `calibration.toml` added is read
 //!   as our layout, which it then is.
+//! - rosbag2 in MCAP storage ([`rosbag`]): a `.mcap` file or a bag folder with `metadata.yaml`; which topics
+//!   carry colour, depth, camera info and ground truth is a [`TopicMap`] (`configs/ros2-topics.toml`).
 //!
 //! A fleet root holds `fleet.toml` ([`FleetConfig`]) and the robot folders it lists.
 //!
@@ -38,6 +40,7 @@
 //! [`DatasetWriter`] writes the same layout, so the format lives in this module only.
 
 mod image_io;
+pub mod rosbag;
 pub mod seven_scenes;
 mod text;
 pub mod tum_rgbd;
@@ -53,6 +56,7 @@ use nalgebra::Isometry3;
 use crate::config::{self, Calibration, ConfigError, FleetConfig, FleetRobot};
 use crate::tum::{self, Trajectory, TumError};
 
+pub use rosbag::TopicMap;
 pub use tum_rgbd::{TumCamera, TumOptions};
 pub use writer::{DatasetWriter, write_fleet_config};
 
@@ -110,6 +114,8 @@ pub enum Layout {
     SevenScenes,
     /// TUM RGB-D: `rgb.txt` and `depth.txt` without `calibration.toml`.
     TumRgbd,
+    /// A rosbag2 recording in MCAP storage: a `.mcap` file or a bag folder with `metadata.yaml`.
+    Rosbag2,
 }
 
 impl Layout {
@@ -118,6 +124,7 @@ impl Layout {
             Self::AcousticFusion => "AcousticFusion",
             Self::SevenScenes => "7-Scenes",
             Self::TumRgbd => "TUM RGB-D",
+            Self::Rosbag2 => "rosbag2",
         }
     }
 }
@@ -183,11 +190,14 @@ pub struct OpenOptions {
     /// Where a TUM RGB-D folder's intrinsics come from; must be empty for the other layouts, which carry
     /// their own.
     pub tum: TumOptions,
+    /// Which topics of a rosbag2 recording carry what (`configs/ros2-topics.toml`); `None`: the defaults, the
+    /// Azure Kinect ROS driver's topics.
+    pub topics: Option<PathBuf>,
 }
 
 impl Default for OpenOptions {
     fn default() -> Self {
-        Self { max_dt: DEFAULT_MAX_DT, frames: None, robot_id: None, tum: TumOptions::default() }
+        Self { max_dt: DEFAULT_MAX_DT, frames: None, robot_id: None, tum: TumOptions::default(), topics: None }
     }
 }
 
@@ -335,6 +345,8 @@ pub struct Dataset {
     sources: Option<Vec<SourceRow>>,
     /// What the user should know about how the dataset was read (e.g. a guessed camera).
     notes: Vec<String>,
+    /// The recording, for a rosbag2 dataset (its frames are messages, not files).
+    bag: Option<std::sync::Arc<rosbag::Bag>>,
 }
 
 impl Dataset {
@@ -362,6 +374,12 @@ impl Dataset {
                 ),
             });
         }
+        if layout != Layout::Rosbag2 && options.topics.is_some() {
+            return Err(DatasetError::Layout {
+                dir: dir.to_path_buf(),
+                reason: format!("--topics applies to rosbag2 recordings only; this is a {} folder", layout.as_str()),
+            });
+        }
         let mut ds = match layout {
             Layout::AcousticFusion => Self::open_native(dir, options.max_dt)?,
             Layout::SevenScenes => {
@@ -376,6 +394,7 @@ impl Dataset {
                     audio: None,
                     sources: None,
                     notes: Vec::new(),
+                    bag: None,
                 }
             }
             Layout::TumRgbd => {
@@ -390,6 +409,26 @@ impl Dataset {
                     audio: None,
                     sources: None,
                     notes: o.notes,
+                    bag: None,
+                }
+            }
+            Layout::Rosbag2 => {
+                let topics: TopicMap = match &options.topics {
+                    Some(p) => config::load(p)?,
+                    None => TopicMap::default(),
+                };
+                let o = rosbag::open(dir, options.max_dt, &topics)?;
+                Self {
+                    dir: dir.to_path_buf(),
+                    layout: Layout::Rosbag2,
+                    calibration: o.calibration,
+                    sequence_len: o.frames.len(),
+                    frames: o.frames,
+                    depth_invalid: None,
+                    audio: None,
+                    sources: None,
+                    notes: o.notes,
+                    bag: Some(std::sync::Arc::new(o.bag)),
                 }
             }
         };
@@ -410,6 +449,9 @@ impl Dataset {
 
     /// Which layout `dir` holds, or an error saying what was looked for.
     pub fn detect(dir: &Path) -> Result<Layout, DatasetError> {
+        if rosbag::detect(dir) {
+            return Ok(Layout::Rosbag2);
+        }
         if !dir.is_dir() {
             return Err(DatasetError::Layout { dir: dir.to_path_buf(), reason: "not a directory".into() });
         }
@@ -490,6 +532,7 @@ impl Dataset {
             audio,
             sources,
             notes: Vec::new(),
+            bag: None,
         })
     }
 
@@ -543,6 +586,17 @@ impl Dataset {
     pub fn frame(&self, i: usize) -> Result<RgbdFrame, DatasetError> {
         let info = self.frame_info(i)?;
         let size = (self.calibration.camera.width, self.calibration.camera.height);
+        if let Some(bag) = &self.bag {
+            let (rgb, depth) = bag.frame(info.index, size)?;
+            return Ok(RgbdFrame {
+                index: info.index,
+                stamp: info.stamp,
+                depth_stamp: info.depth_stamp,
+                rgb,
+                depth,
+                t_world_cam: info.t_world_cam,
+            });
+        }
         let rgb = image_io::load_rgb(&info.rgb_path, size)?;
         let raw = image_io::load_depth_raw(&info.depth_path, size)?;
         Ok(RgbdFrame {
@@ -751,7 +805,7 @@ impl Fleet {
             let mut dataset = Dataset::open_with(root.join(folder), &options)?;
             match dataset.layout {
                 // Neither has a robot identity of its own (a TUM folder in a fleet uses its guessed camera).
-                Layout::SevenScenes | Layout::TumRgbd => {
+                Layout::SevenScenes | Layout::TumRgbd | Layout::Rosbag2 => {
                     let r = &mut dataset.calibration.robot;
                     r.id = robot.id.clone();
                     r.kind = robot.kind.clone();

@@ -199,6 +199,8 @@ pub struct ReplayOptions {
     pub frames: Option<FrameRange>,
     /// Intrinsics of a TUM RGB-D folder (`--calibration`, `--camera`).
     pub tum: TumOptions,
+    /// Topic map of a rosbag2 recording (`--topics`; `None`: the Azure Kinect ROS driver's topics).
+    pub topics: Option<PathBuf>,
     /// Peers come from [`ReplayHooks::peers`] (the live fleet state) instead of the sibling robots'
     /// ground truth.
     pub live_peers: bool,
@@ -209,7 +211,12 @@ pub struct ReplayOptions {
 impl ReplayOptions {
     /// How [`replay_with`] opens the dataset.
     pub fn open_options(&self) -> OpenOptions {
-        OpenOptions { frames: self.frames, tum: self.tum.clone(), ..OpenOptions::default() }
+        OpenOptions {
+            frames: self.frames,
+            tum: self.tum.clone(),
+            topics: self.topics.clone(),
+            ..OpenOptions::default()
+        }
     }
 }
 
