@@ -1,5 +1,5 @@
-//! RGB-D(+audio) datasets: the per-robot folder af-sim writes and af-agent replays, the 7-Scenes layout, and
-//! fleets of robots.
+//! RGB-D(+audio) datasets: the per-robot folder af-sim writes and af-agent replays, the 7-Scenes and TUM RGB-D
+//! layouts, and fleets of robots.
 //!
 //! # The AcousticFusion layout (one folder per robot)
 //! - `calibration.toml` ([`Calibration`]): intrinsics, depth scale, microphones, `T_cam_mic`, robot id.
@@ -15,12 +15,21 @@
 //! - `sources.csv` (optional ground truth): header `time_s,source,azimuth_deg,distance_m,in_view`, one row
 //!   per active sound source per frame; azimuth in the mic frame, counter-clockwise from +x, in (-180, 180].
 //!
+//! # Other layouts
+//! - Microsoft 7-Scenes ([`seven_scenes`]): `frame-NNNNNN.{color.jpg,depth.png,pose.txt}`, 30 Hz.
+//! - TUM RGB-D ([`tum_rgbd`]): `rgb.txt`, `depth.txt`, optional `groundtruth.txt`, depth 5000 per metre, no
+//!   calibration file (intrinsics from [`TumOptions`]). A TUM folder with a `calibration.toml` added is read
+//!   as our layout, which it then is.
+//! - rosbag2 in MCAP storage ([`rosbag`]): a `.mcap` file or a bag folder with `metadata.yaml`; which topics
+//!   carry colour, depth, camera info and ground truth is a [`TopicMap`] (`configs/ros2-topics.toml`).
+//!
 //! A fleet root holds `fleet.toml` ([`FleetConfig`]) and the robot folders it lists.
 //!
 //! # Reading
 //! [`Dataset::open`] detects the layout ([`Layout`]), checks every file the lists name exists, associates
-//! colour and depth by nearest timestamp (within [`OpenOptions::max_dt`], one-to-one), and attaches
-//! ground-truth poses. Images are decoded on demand by [`Dataset::frame`], which checks their type and size.
+//! colour and depth by nearest timestamp (within [`OpenOptions::max_dt`], one-to-one; for TUM RGB-D exactly as
+//! TUM's `associate.py`, [`tum_rgbd::associate`]), and attaches ground-truth poses. [`Dataset::notes`] says
+//! what the user should know about how a folder was read (a guessed camera, skipped frames). Images are decoded on demand by [`Dataset::frame`], which checks their type and size.
 //!
 //! Depth is handed out in metres as `f32` ([`DepthImage`]), with 0.0 for "no measurement": every consumer
 //! wants metres, and 0 (rather than NaN) keeps comparisons and sorting well-defined while still failing any
@@ -31,8 +40,10 @@
 //! [`DatasetWriter`] writes the same layout, so the format lives in this module only.
 
 mod image_io;
+pub mod rosbag;
 pub mod seven_scenes;
 mod text;
+pub mod tum_rgbd;
 mod writer;
 
 use std::ops::Range;
@@ -45,6 +56,8 @@ use nalgebra::Isometry3;
 use crate::config::{self, Calibration, ConfigError, FleetConfig, FleetRobot};
 use crate::tum::{self, Trajectory, TumError};
 
+pub use rosbag::TopicMap;
+pub use tum_rgbd::{TumCamera, TumOptions};
 pub use writer::{DatasetWriter, write_fleet_config};
 
 /// Default maximum time difference (s) between associated colour, depth, mask and ground-truth stamps, as the
@@ -99,6 +112,21 @@ pub enum Layout {
     AcousticFusion,
     /// Microsoft 7-Scenes: `frame-NNNNNN.{color.jpg,depth.png,pose.txt}` and `camera-intrinsics.txt`.
     SevenScenes,
+    /// TUM RGB-D: `rgb.txt` and `depth.txt` without `calibration.toml`.
+    TumRgbd,
+    /// A rosbag2 recording in MCAP storage: a `.mcap` file or a bag folder with `metadata.yaml`.
+    Rosbag2,
+}
+
+impl Layout {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::AcousticFusion => "AcousticFusion",
+            Self::SevenScenes => "7-Scenes",
+            Self::TumRgbd => "TUM RGB-D",
+            Self::Rosbag2 => "rosbag2",
+        }
+    }
 }
 
 /// A contiguous selection of frames, as indices into the dataset's full associated frame sequence. Parsed
@@ -159,11 +187,17 @@ pub struct OpenOptions {
     pub frames: Option<FrameRange>,
     /// Replaces the calibration's robot id (pseudo-robots cut from one sequence need distinct ids).
     pub robot_id: Option<String>,
+    /// Where a TUM RGB-D folder's intrinsics come from; must be empty for the other layouts, which carry
+    /// their own.
+    pub tum: TumOptions,
+    /// Which topics of a rosbag2 recording carry what (`configs/ros2-topics.toml`); `None`: the defaults, the
+    /// Azure Kinect ROS driver's topics.
+    pub topics: Option<PathBuf>,
 }
 
 impl Default for OpenOptions {
     fn default() -> Self {
-        Self { max_dt: DEFAULT_MAX_DT, frames: None, robot_id: None }
+        Self { max_dt: DEFAULT_MAX_DT, frames: None, robot_id: None, tum: TumOptions::default(), topics: None }
     }
 }
 
@@ -309,6 +343,10 @@ pub struct Dataset {
     depth_invalid: Option<u16>,
     audio: Option<AudioTrack>,
     sources: Option<Vec<SourceRow>>,
+    /// What the user should know about how the dataset was read (e.g. a guessed camera).
+    notes: Vec<String>,
+    /// The recording, for a rosbag2 dataset (its frames are messages, not files).
+    bag: Option<std::sync::Arc<rosbag::Bag>>,
 }
 
 impl Dataset {
@@ -325,7 +363,24 @@ impl Dataset {
                 reason: format!("bad max_dt {}", options.max_dt),
             });
         }
-        let mut ds = match Self::detect(dir)? {
+        let layout = Self::detect(dir)?;
+        if layout != Layout::TumRgbd && !options.tum.is_empty() {
+            return Err(DatasetError::Layout {
+                dir: dir.to_path_buf(),
+                reason: format!(
+                    "--calibration and --camera apply to TUM RGB-D folders only; this is a {} folder, which \
+                     carries its own calibration",
+                    layout.as_str()
+                ),
+            });
+        }
+        if layout != Layout::Rosbag2 && options.topics.is_some() {
+            return Err(DatasetError::Layout {
+                dir: dir.to_path_buf(),
+                reason: format!("--topics applies to rosbag2 recordings only; this is a {} folder", layout.as_str()),
+            });
+        }
+        let mut ds = match layout {
             Layout::AcousticFusion => Self::open_native(dir, options.max_dt)?,
             Layout::SevenScenes => {
                 let o = seven_scenes::open(dir)?;
@@ -338,6 +393,42 @@ impl Dataset {
                     depth_invalid: Some(u16::MAX),
                     audio: None,
                     sources: None,
+                    notes: Vec::new(),
+                    bag: None,
+                }
+            }
+            Layout::TumRgbd => {
+                let o = tum_rgbd::open(dir, options.max_dt, &options.tum)?;
+                Self {
+                    dir: dir.to_path_buf(),
+                    layout: Layout::TumRgbd,
+                    calibration: o.calibration,
+                    sequence_len: o.frames.len(),
+                    frames: o.frames,
+                    depth_invalid: None,
+                    audio: None,
+                    sources: None,
+                    notes: o.notes,
+                    bag: None,
+                }
+            }
+            Layout::Rosbag2 => {
+                let topics: TopicMap = match &options.topics {
+                    Some(p) => config::load(p)?,
+                    None => TopicMap::default(),
+                };
+                let o = rosbag::open(dir, options.max_dt, &topics)?;
+                Self {
+                    dir: dir.to_path_buf(),
+                    layout: Layout::Rosbag2,
+                    calibration: o.calibration,
+                    sequence_len: o.frames.len(),
+                    frames: o.frames,
+                    depth_invalid: None,
+                    audio: None,
+                    sources: None,
+                    notes: o.notes,
+                    bag: Some(std::sync::Arc::new(o.bag)),
                 }
             }
         };
@@ -358,6 +449,9 @@ impl Dataset {
 
     /// Which layout `dir` holds, or an error saying what was looked for.
     pub fn detect(dir: &Path) -> Result<Layout, DatasetError> {
+        if rosbag::detect(dir) {
+            return Ok(Layout::Rosbag2);
+        }
         if !dir.is_dir() {
             return Err(DatasetError::Layout { dir: dir.to_path_buf(), reason: "not a directory".into() });
         }
@@ -367,12 +461,18 @@ impl Dataset {
         if seven_scenes::detect(dir) {
             return Ok(Layout::SevenScenes);
         }
+        if tum_rgbd::detect(dir) {
+            return Ok(Layout::TumRgbd);
+        }
         let hint = if dir.join(RGB_LIST).is_file() {
-            format!("{RGB_LIST} found but no {CALIBRATION_FILE}: add one (see configs/) to replay this folder")
+            format!(
+                "{RGB_LIST} found but no {DEPTH_LIST} (TUM RGB-D layout) and no {CALIBRATION_FILE} (AcousticFusion \
+                 layout)"
+            )
         } else {
             format!(
-                "not a dataset: no {CALIBRATION_FILE} (AcousticFusion layout) and no {} with \
-                 frame-NNNNNN.color.jpg (7-Scenes layout)",
+                "not a dataset: no {CALIBRATION_FILE} (AcousticFusion layout), no {} with \
+                 frame-NNNNNN.color.jpg (7-Scenes layout) and no {RGB_LIST} + {DEPTH_LIST} (TUM RGB-D layout)",
                 seven_scenes::INTRINSICS
             )
         };
@@ -431,6 +531,8 @@ impl Dataset {
             depth_invalid: None,
             audio,
             sources,
+            notes: Vec::new(),
+            bag: None,
         })
     }
 
@@ -442,7 +544,13 @@ impl Dataset {
         self.layout
     }
 
-    /// The calibration (read, or synthesised for 7-Scenes), with the robot id override applied.
+    /// How the dataset was read, for the user: the TUM camera and where its intrinsics came from, frames
+    /// without a depth image or ground truth. Empty for our own layout and 7-Scenes.
+    pub fn notes(&self) -> &[String] {
+        &self.notes
+    }
+
+    /// The calibration (read, or synthesised for 7-Scenes and TUM RGB-D), with the robot id override applied.
     pub fn calibration(&self) -> &Calibration {
         &self.calibration
     }
@@ -478,6 +586,17 @@ impl Dataset {
     pub fn frame(&self, i: usize) -> Result<RgbdFrame, DatasetError> {
         let info = self.frame_info(i)?;
         let size = (self.calibration.camera.width, self.calibration.camera.height);
+        if let Some(bag) = &self.bag {
+            let (rgb, depth) = bag.frame(info.index, size)?;
+            return Ok(RgbdFrame {
+                index: info.index,
+                stamp: info.stamp,
+                depth_stamp: info.depth_stamp,
+                rgb,
+                depth,
+                t_world_cam: info.t_world_cam,
+            });
+        }
         let rgb = image_io::load_rgb(&info.rgb_path, size)?;
         let raw = image_io::load_depth_raw(&info.depth_path, size)?;
         Ok(RgbdFrame {
@@ -667,8 +786,8 @@ impl Fleet {
     /// Like [`Fleet::open`] with association tolerance `max_dt` for every robot.
     ///
     /// The fleet file is the authority on who the robots are: a robot's `calibration.toml` must agree with
-    /// it on id, type and footprint (a disagreement means the folder belongs to another robot). A 7-Scenes
-    /// folder has no robot identity of its own, so it takes the fleet's.
+    /// it on id, type and footprint (a disagreement means the folder belongs to another robot). A 7-Scenes or
+    /// TUM RGB-D folder has no robot identity of its own, so it takes the fleet's.
     pub fn open_with(path: impl AsRef<Path>, max_dt: f64) -> Result<Self, DatasetError> {
         let path = path.as_ref();
         let file = if path.is_dir() { path.join(FLEET_FILE) } else { path.to_path_buf() };
@@ -682,10 +801,11 @@ impl Fleet {
                     reason: format!("robot[{i}] ({}) has no folder: replay needs its dataset", robot.id),
                 });
             };
-            let options = OpenOptions { max_dt, frames: None, robot_id: None };
+            let options = OpenOptions { max_dt, ..OpenOptions::default() };
             let mut dataset = Dataset::open_with(root.join(folder), &options)?;
             match dataset.layout {
-                Layout::SevenScenes => {
+                // Neither has a robot identity of its own (a TUM folder in a fleet uses its guessed camera).
+                Layout::SevenScenes | Layout::TumRgbd | Layout::Rosbag2 => {
                     let r = &mut dataset.calibration.robot;
                     r.id = robot.id.clone();
                     r.kind = robot.kind.clone();
