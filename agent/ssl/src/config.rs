@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{Result, SslError};
 use crate::mcmt;
+pub use crate::tracker::TrackerConfig;
 
 /// How the obstacle region around a peak is bounded.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -102,6 +103,8 @@ pub struct SslConfig {
     pub peak_min_weight: f64,
     pub max_peaks: usize,
     pub region: RegionConfig,
+    /// The multi-target tracker that turns the frames' evidence into the reported peaks.
+    pub tracker: TrackerConfig,
 }
 
 impl Default for SslConfig {
@@ -133,6 +136,7 @@ impl Default for SslConfig {
             peak_min_weight: 0.04,
             max_peaks: 5,
             region: RegionConfig::default(),
+            tracker: TrackerConfig::default(),
         }
     }
 }
@@ -217,6 +221,7 @@ impl SslConfig {
         if self.directions < 3 {
             return bad(format!("directions must be >= 3, got {}", self.directions));
         }
+        self.tracker.validate().map_err(SslError::Config)?;
         if self.region.mode == RegionMode::Fixed {
             match self.region.fixed_width_deg.get(&self.region.robot) {
                 Some(w) if w.is_finite() && *w >= 0.0 && *w <= 360.0 => {}

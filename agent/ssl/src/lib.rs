@@ -49,9 +49,10 @@ mod simd;
 pub mod srp;
 pub mod stft;
 pub mod synth;
+pub mod tracker;
 
 pub use audio::Audio;
-pub use config::{Derived, RegionConfig, RegionMode, SslConfig};
+pub use config::{Derived, RegionConfig, RegionMode, SslConfig, TrackerConfig};
 pub use error::{Result, SslError};
 pub use geometry::ArrayGeometry;
 pub use localizer::{Frame, FrameStatus, Localizer, Sample};

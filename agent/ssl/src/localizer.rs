@@ -5,9 +5,10 @@ use crate::ctf::{CtfBank, MAX_MICS, MAX_TAPS};
 use crate::error::{Result, SslError};
 use crate::geometry::{ArrayGeometry, candidate_azimuths_deg};
 use crate::mixture::{Feature, Mixture, extract_features};
-use crate::peaks::{Peak, find_peaks};
+use crate::peaks::{Peak, find_peaks, track_peaks};
 use crate::psd::{BinClass, PsdTracker};
 use crate::stft::Stft;
+use crate::tracker::Tracker;
 
 /// An audio sample type the localiser accepts. Integers are scaled to [-1, 1).
 pub trait Sample: Copy {
@@ -66,6 +67,7 @@ pub struct Frame {
     pub speech_bins: usize,
     pub features: usize,
     weights: Vec<f64>,
+    evidence: Vec<f64>,
     peaks: Vec<Peak>,
 }
 
@@ -73,6 +75,12 @@ impl Frame {
     /// Weights over the candidate azimuths (`Localizer::azimuths_deg`), summing to one.
     pub fn weights(&self) -> &[f64] {
         &self.weights
+    }
+
+    /// The tracker's smoothed evidence over the candidate azimuths (what its measurements are taken from; the
+    /// frames' own evidence, the weights' ~0.5 s memory left out), summing to one.
+    pub fn evidence(&self) -> &[f64] {
+        &self.evidence
     }
 
     /// Detected peaks, strongest first.
@@ -92,6 +100,10 @@ impl Frame {
 /// degree of the error reached the weights.
 pub const SHIFT_AT_STEPS: f64 = 0.75;
 
+/// How far from a track `track_peaks` looks for the weights' maximum whose weight and region the track's peak
+/// takes, degrees: the weights trail a walking talker by up to ~0.5 s.
+const REGION_SEARCH_DEG: f64 = 20.0;
+
 /// Online multi-source DP-RTF localiser. Everything is allocated in `new`; pushing samples does not allocate.
 pub struct Localizer {
     cfg: SslConfig,
@@ -103,6 +115,7 @@ pub struct Localizer {
     psd: PsdTracker,
     ctf: CtfBank,
     mixture: Mixture,
+    tracker: Tracker,
     features: Vec<Feature>,
     frame: Frame,
     frames_done: u64,
@@ -128,6 +141,8 @@ impl Localizer {
         let psd = PsdTracker::new(&derived, cfg.ctf_taps);
         let ctf = CtfBank::new(mics, cfg.ctf_taps, bins, derived.forgetting, cfg.rls_init);
         let mixture = Mixture::new(&cfg, &geometry);
+        let azimuths = candidate_azimuths_deg(cfg.directions);
+        let tracker = Tracker::new(&cfg.tracker, &azimuths, cfg.hop_s());
         let frame = Frame {
             index: 0,
             time_s: 0.0,
@@ -135,10 +150,12 @@ impl Localizer {
             speech_bins: 0,
             features: 0,
             weights: vec![1.0 / cfg.directions as f64; cfg.directions],
+            evidence: vec![1.0 / cfg.directions as f64; cfg.directions],
             peaks: Vec::with_capacity(cfg.max_peaks),
         };
         Ok(Self {
-            azimuths: candidate_azimuths_deg(cfg.directions),
+            azimuths,
+            tracker,
             features: Vec::with_capacity(bins * pairs.len()),
             pairs,
             stft,
@@ -194,6 +211,9 @@ impl Localizer {
             return;
         }
         let step = 360.0 / self.cfg.directions as f64;
+        // The tracks take the whole turn at once: their azimuths are continuous, and a turn they are told is
+        // kept out of their rates.
+        self.tracker.rotate(yaw_deg);
         self.pending_yaw_deg += yaw_deg;
         if self.pending_yaw_deg.abs() >= SHIFT_AT_STEPS * step {
             let steps = (self.pending_yaw_deg / step).round();
@@ -284,14 +304,27 @@ impl Localizer {
         f.speech_bins = speech;
         f.features = if status == FrameStatus::Updated { self.features.len() } else { 0 };
         f.weights.copy_from_slice(self.mixture.weights());
-        find_peaks(
-            &f.weights,
-            &self.azimuths,
-            self.cfg.peak_min_weight,
-            self.cfg.max_peaks,
-            &self.cfg.region,
-            &mut f.peaks,
-        );
+        if self.cfg.tracker.enabled {
+            self.tracker.step((status == FrameStatus::Updated).then(|| self.mixture.evidence()));
+            f.evidence.copy_from_slice(self.tracker.smoothed_evidence());
+            track_peaks(
+                self.tracker.reported(),
+                &f.weights,
+                self.cfg.max_peaks,
+                &self.cfg.region,
+                REGION_SEARCH_DEG,
+                &mut f.peaks,
+            );
+        } else {
+            find_peaks(
+                &f.weights,
+                &self.azimuths,
+                self.cfg.peak_min_weight,
+                self.cfg.max_peaks,
+                &self.cfg.region,
+                &mut f.peaks,
+            );
+        }
         self.frames_done += 1;
     }
 }

@@ -62,6 +62,18 @@ pub struct Mixture {
     mu_im: Vec<f64>,
     weights: Vec<f64>,
     grad: Vec<f64>,
+    /// This frame's evidence alone: the mean over the bins with features of each bin's posterior under a
+    /// uniform prior, all its pairs' features taken jointly and tempered: p_kd ~ exp(tau sum_{n in k} log l_nd).
+    /// The weights are a recursive estimate with ~0.5 s of memory; this has none beyond the features' own (the
+    /// cross-PSD smoothing), and the tracker reads it. One pair's feature alone says little (a cone, aliases at
+    /// high frequencies, a lobe ~60 degrees wide), so the mean of per-feature posteriors merges two talkers 35
+    /// degrees apart into one lobe; a bin's 21 pairs together point at the one talker that dominates the bin,
+    /// and the mean over bins shows both.
+    evidence: Vec<f64>,
+    /// Sum of the current bin's log-likelihoods per direction.
+    bin_log: Vec<f64>,
+    /// tau above.
+    temperature: f64,
     tmp: Vec<f64>,
     inv_variance: f64,
     step: f64,
@@ -100,6 +112,9 @@ impl Mixture {
             mu_im,
             weights: vec![1.0 / d as f64; d],
             grad: vec![0.0; d],
+            evidence: vec![1.0 / d as f64; d],
+            bin_log: vec![0.0; d],
+            temperature: cfg.tracker.bin_temperature,
             tmp: vec![0.0; d],
             inv_variance: 1.0 / cfg.variance,
             step: cfg.step_size,
@@ -113,6 +128,11 @@ impl Mixture {
 
     pub fn weights(&self) -> &[f64] {
         &self.weights
+    }
+
+    /// The last updated frame's evidence (see the field); uniform before the first update.
+    pub fn evidence(&self) -> &[f64] {
+        &self.evidence
     }
 
     /// Template mean of bin k, pair p, direction d.
@@ -152,6 +172,9 @@ impl Mixture {
             weights: &self.weights,
             inv_variance: self.inv_variance,
             grad: &mut self.grad,
+            evidence: &mut self.evidence,
+            bin_log: &mut self.bin_log,
+            temperature: self.temperature,
             lik: &mut self.tmp,
         };
         match self.isa {
@@ -163,7 +186,7 @@ impl Mixture {
             Isa::Avx2 => unsafe { grad_avx2(&mut args) },
             Isa::Portable => grad_generic::<PORTABLE_FMA>(&mut args),
         }
-        // grad holds sum_n l_nd / sum_d' w_d' l_nd'.
+        // grad holds sum_n l_nd / sum_d' w_d' l_nd'; evidence is normalised already.
         let inv_n = 1.0 / features.len() as f64;
         let mut total = 0.0;
         for (w, g) in self.weights.iter_mut().zip(&self.grad) {
@@ -212,6 +235,9 @@ struct GradArgs<'a> {
     weights: &'a [f64],
     inv_variance: f64,
     grad: &'a mut [f64],
+    evidence: &'a mut [f64],
+    bin_log: &'a mut [f64],
+    temperature: f64,
     lik: &'a mut [f64],
 }
 
@@ -233,6 +259,10 @@ unsafe fn grad_avx2(a: &mut GradArgs<'_>) {
 fn grad_generic<const FMA: bool>(a: &mut GradArgs<'_>) {
     let d = a.directions;
     a.grad.iter_mut().for_each(|g| *g = 0.0);
+    a.evidence.iter_mut().for_each(|g| *g = 0.0);
+    a.bin_log.iter_mut().for_each(|g| *g = 0.0);
+    let mut bin = a.features.first().map_or(0, |f| f.bin);
+    let mut bins = 0usize;
     let lik = &mut a.lik[..d];
     let w = &a.weights[..d];
     for f in a.features {
@@ -246,6 +276,10 @@ fn grad_generic<const FMA: bool>(a: &mut GradArgs<'_>) {
         let (mi8, mi_tail) = mi.as_chunks::<8>();
         let (w8, w_tail) = w.as_chunks::<8>();
         let (l8, l_tail) = lik.as_chunks_mut::<8>();
+        if f.bin != bin {
+            bins += add_bin_posterior::<FMA>(a.bin_log, a.evidence, a.temperature);
+            bin = f.bin;
+        }
         let mut zl = [0.0f64; 8];
         for (((mr, mi), w), out) in mr8.iter().zip(mi8).zip(w8).zip(l8.iter_mut()) {
             let (mr, mi) = (*mr, *mi);
@@ -275,7 +309,41 @@ fn grad_generic<const FMA: bool>(a: &mut GradArgs<'_>) {
         for (g, &l) in a.grad[..d].iter_mut().zip(lik.iter()) {
             *g = madd::<FMA>(l, inv, *g);
         }
+        // The bin's joint log-likelihood: -|c - mu|^2 / s2 summed over its pairs (recomputed: cheaper than
+        // keeping the exponent, and the lane loop above stays as it was).
+        for ((b, &mr), &mi) in a.bin_log[..d].iter_mut().zip(mr).zip(mi) {
+            let dr = cr - mr;
+            let di = ci - mi;
+            *b -= madd::<FMA>(dr, dr, di * di) * a.inv_variance;
+        }
     }
+    if !a.features.is_empty() {
+        bins += add_bin_posterior::<FMA>(a.bin_log, a.evidence, a.temperature);
+    }
+    let inv_bins = 1.0 / bins.max(1) as f64;
+    a.evidence.iter_mut().for_each(|e| *e *= inv_bins);
+}
+
+/// Adds the tempered posterior exp(tau (bin_log - max)) / sum of one bin to `evidence` and clears `bin_log`.
+/// Returns 1 (the bin counted) or 0 when its log-likelihoods are not finite.
+#[inline(always)]
+fn add_bin_posterior<const FMA: bool>(bin_log: &mut [f64], evidence: &mut [f64], tau: f64) -> usize {
+    let m = bin_log.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    if !m.is_finite() {
+        bin_log.iter_mut().for_each(|b| *b = 0.0);
+        return 0;
+    }
+    let mut sum = 0.0;
+    for b in bin_log.iter_mut() {
+        *b = exp_nonpos::<FMA>((tau * (*b - m)).min(0.0));
+        sum += *b;
+    }
+    let inv = 1.0 / sum;
+    for (e, b) in evidence.iter_mut().zip(bin_log.iter_mut()) {
+        *e = madd::<FMA>(*b, inv, *e);
+        *b = 0.0;
+    }
+    1
 }
 
 #[cfg(test)]

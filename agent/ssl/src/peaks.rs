@@ -14,6 +14,14 @@ pub struct Peak {
     /// side); they are not wrapped, so a region straddling 180 degrees may end above 180 or start below -180.
     pub left_deg: f64,
     pub right_deg: f64,
+    /// Id of the tracker's track behind this peak, unique over the localiser's life (0: untracked, the weights'
+    /// own maximum with the tracker disabled).
+    pub track_id: u32,
+    /// The source's own angular rate about the array, deg/s, counter-clockwise positive: the array's turns as
+    /// told through `Localizer::rotate_array` are not in it (0 when untracked).
+    pub azimuth_rate_deg_s: f64,
+    /// Standard deviation of `azimuth_deg`, degrees (untracked: the grid's quantisation, step / sqrt(12)).
+    pub azimuth_std_deg: f64,
 }
 
 /// Circular strict local maxima above `min_weight`, strongest first, at most `out.capacity()` (preallocated) or
@@ -45,15 +53,80 @@ pub fn find_peaks(
                     (azimuths_deg[i] - half, azimuths_deg[i] + half)
                 }
             };
-            let peak =
-                Peak { direction: i, azimuth_deg: azimuths_deg[i], weight: w[i], left_deg: left, right_deg: right };
+            let peak = Peak {
+                direction: i,
+                azimuth_deg: azimuths_deg[i],
+                weight: w[i],
+                left_deg: left,
+                right_deg: right,
+                track_id: 0,
+                azimuth_rate_deg_s: 0.0,
+                azimuth_std_deg: step / 12f64.sqrt(),
+            };
             insert_sorted(out, peak, max_peaks);
         }
     }
 }
 
+/// Peaks of the tracker's reported tracks, strongest (by mixture weight) first. Each one's weight is the mixture
+/// weight at the nearest local maximum of the weights within `search_deg` of the track (the weight at the
+/// track's own direction when none is), and its region is that maximum's region (delta mode: the walk down the
+/// weights; fixed mode: the robot's width) moved to be centred on the track's azimuth: the weights trail a
+/// moving source, their shape does not.
+pub fn track_peaks(
+    tracks: impl Iterator<Item = crate::tracker::TrackState>,
+    w: &[f64],
+    max_peaks: usize,
+    region: &RegionConfig,
+    search_deg: f64,
+    out: &mut Vec<Peak>,
+) {
+    out.clear();
+    let d = w.len();
+    let step = 360.0 / d as f64;
+    let reach = (search_deg / step).round() as i64;
+    for t in tracks {
+        // Grid index of the track's azimuth: azimuth(d) = -180 + (d + 1) step.
+        let centre = (((t.azimuth_deg + 180.0) / step).round() as i64 - 1).rem_euclid(d as i64);
+        let mut best: Option<usize> = None;
+        for o in -reach..=reach {
+            let i = (centre + o).rem_euclid(d as i64) as usize;
+            let (prev, next) = (w[(i + d - 1) % d], w[(i + 1) % d]);
+            if w[i] > prev && w[i] > next && best.is_none_or(|b| w[i] > w[b]) {
+                best = Some(i);
+            }
+        }
+        let at = best.unwrap_or(centre as usize);
+        let (left, right) = match region.mode {
+            RegionMode::Delta => {
+                let (l, r) = if best.is_some() {
+                    (walk(w, at, region.delta, d - 1), walk(w, at, region.delta, 1))
+                } else {
+                    (1, 1)
+                };
+                (l.max(1) as f64 * step, r.max(1) as f64 * step)
+            }
+            RegionMode::Fixed => {
+                let half = 0.5 * region.fixed_width_deg.get(&region.robot).copied().unwrap_or(0.0);
+                (half, half)
+            }
+        };
+        let peak = Peak {
+            direction: centre as usize,
+            azimuth_deg: t.azimuth_deg,
+            weight: w[at],
+            left_deg: t.azimuth_deg - left,
+            right_deg: t.azimuth_deg + right,
+            track_id: t.id,
+            azimuth_rate_deg_s: t.rate_deg_s,
+            azimuth_std_deg: t.azimuth_std_deg,
+        };
+        insert_sorted(out, peak, max_peaks);
+    }
+}
+
 /// Keep `out` sorted by weight, descending, and no longer than `max` (and its capacity, so it never grows).
-fn insert_sorted(out: &mut Vec<Peak>, p: Peak, max: usize) {
+pub(crate) fn insert_sorted(out: &mut Vec<Peak>, p: Peak, max: usize) {
     let max = max.min(out.capacity());
     let pos = out.iter().position(|q| q.weight < p.weight).unwrap_or(out.len());
     if pos >= max {
@@ -67,7 +140,7 @@ fn insert_sorted(out: &mut Vec<Peak>, p: Peak, max: usize) {
 
 /// Steps taken from peak `i` in direction `dir` (1 = increasing index, D-1 = decreasing): advance while the next
 /// weight is still decreasing and not below delta times the peak weight.
-fn walk(w: &[f64], i: usize, delta: f64, dir: usize) -> usize {
+pub(crate) fn walk(w: &[f64], i: usize, delta: f64, dir: usize) -> usize {
     let d = w.len();
     let floor = delta * w[i];
     let mut cur = i;
