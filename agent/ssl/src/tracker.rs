@@ -73,13 +73,13 @@ impl Default for TrackerConfig {
             enabled: true,
             bin_temperature: 0.3,
             evidence_smoothing: 0.3,
-            min_prominence: 2.0,
+            min_prominence: 5.0,
             birth_prominence: 5.0,
             max_measurements: 4,
-            measurement_std_deg: 4.0,
+            measurement_std_deg: 10.0,
             process_noise: 1000.0,
             initial_rate_std: 30.0,
-            coast_rate_decay_s: 1.0,
+            coast_rate_decay_s: 0.3,
             max_rate_deg_s: 180.0,
             gate_min_deg: 8.0,
             gate_max_deg: 12.0,
@@ -87,9 +87,9 @@ impl Default for TrackerConfig {
             confirm_score: 15.0,
             tentative_timeout_s: 0.1,
             coast_s: 1.0,
-            report_s: 0.4,
+            report_s: 0.7,
             merge_deg: 8.0,
-            lead_s: 0.1,
+            lead_s: 0.15,
             max_tracks: 8,
         }
     }
@@ -166,6 +166,8 @@ struct Track {
     score: f64,
     confirmed: bool,
     since_hit_s: f64,
+    /// Time since a measurement of at least birth_prominence.
+    since_strong_s: f64,
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -187,6 +189,9 @@ pub struct Tracker {
     next_id: u32,
     score_decay: f64,
     rate_decay: f64,
+    /// Turn told since the last frame, and the array's turning rate (smoothed over about lead_s), deg and deg/s.
+    turn_pending_deg: f64,
+    turn_rate_deg_s: f64,
 }
 
 impl Tracker {
@@ -202,6 +207,8 @@ impl Tracker {
             next_id: 1,
             score_decay: (-hop_s / cfg.score_memory_s).exp(),
             rate_decay: (-hop_s / cfg.coast_rate_decay_s).exp(),
+            turn_pending_deg: 0.0,
+            turn_rate_deg_s: 0.0,
             cfg: cfg.clone(),
         }
     }
@@ -212,6 +219,7 @@ impl Tracker {
         for t in &mut self.tracks {
             t.az = wrap_deg(t.az - yaw_deg);
         }
+        self.turn_pending_deg += yaw_deg;
         // The smoothed evidence is a few frames deep; shift it by whole steps only (it is only searched).
         let steps = (yaw_deg / self.step_deg).round() as i64;
         let d = self.smoothed.len() as i64;
@@ -224,6 +232,9 @@ impl Tracker {
     /// One frame: `evidence` is the frame's evidence over the candidate azimuths when the mixture was updated,
     /// None otherwise (warm-up, silence, no features).
     pub fn step(&mut self, evidence: Option<&[f64]>) {
+        let k = (self.dt / self.cfg.lead_s.max(self.dt)).min(1.0);
+        self.turn_rate_deg_s += k * (self.turn_pending_deg / self.dt - self.turn_rate_deg_s);
+        self.turn_pending_deg = 0.0;
         self.predict();
         let d = self.smoothed.len();
         let a = self.cfg.evidence_smoothing;
@@ -245,10 +256,12 @@ impl Tracker {
         self.prune();
     }
 
-    /// Confirmed tracks with a measurement in the last `report_s`.
+    /// Confirmed tracks with a measurement of at least birth_prominence in the last `report_s`: weaker ones
+    /// keep a track and its state, but diffuse noise leaves weak maxima everywhere, so they do not make it
+    /// reported.
     pub fn reported(&self) -> impl Iterator<Item = TrackState> + '_ {
         let lead = self.cfg.lead_s;
-        self.tracks.iter().filter(|t| t.confirmed && t.since_hit_s <= self.cfg.report_s).map(move |t| {
+        self.tracks.iter().filter(|t| t.confirmed && t.since_strong_s <= self.cfg.report_s).map(move |t| {
             let var = t.p[0][0] + 2.0 * lead * t.p[0][1] + lead * lead * t.p[1][1];
             TrackState {
                 id: t.id,
@@ -281,6 +294,7 @@ impl Tracker {
                 t.rate *= self.rate_decay;
             }
             t.since_hit_s += dt;
+            t.since_strong_s += dt;
         }
     }
 
@@ -295,7 +309,14 @@ impl Tracker {
                 let (l0, l1, l2) = (prev.max(1e-300).ln(), m[i].max(1e-300).ln(), next.max(1e-300).ln());
                 let den = l0 - 2.0 * l1 + l2;
                 let off = if den < 0.0 { (0.5 * (l0 - l2) / den).clamp(-0.5, 0.5) } else { 0.0 };
-                let z = Measurement { az: wrap_deg(self.azimuths[i] + off * self.step_deg), height: m[i], used: false };
+                // The features lag by about lead_s; while the array turns, what they show is where the source was
+                // in the array frame that long ago.
+                let turned = self.turn_rate_deg_s * self.cfg.lead_s;
+                let z = Measurement {
+                    az: wrap_deg(self.azimuths[i] + off * self.step_deg - turned),
+                    height: m[i],
+                    used: false,
+                };
                 let cap = self.meas.capacity();
                 let pos = self.meas.iter().position(|x| x.height < z.height).unwrap_or(self.meas.len());
                 if pos < cap {
@@ -338,7 +359,8 @@ impl Tracker {
             let Some((ti, mi, _)) = best else { break };
             self.meas[mi].used = true;
             let z = self.meas[mi].az;
-            let gain = (self.meas[mi].height * self.smoothed.len() as f64 / self.cfg.birth_prominence.max(1e-9)).min(1.0);
+            let gain =
+                (self.meas[mi].height * self.smoothed.len() as f64 / self.cfg.birth_prominence.max(1e-9)).min(1.0);
             let t = &mut self.tracks[ti];
             let innov = wrap_deg(z - t.az);
             let s = t.p[0][0] + r;
@@ -352,6 +374,9 @@ impl Tracker {
             t.p = [[p00, p01], [p01, p11]];
             t.score += gain;
             t.since_hit_s = 0.0;
+            if gain >= 1.0 {
+                t.since_strong_s = 0.0;
+            }
             if t.score >= self.cfg.confirm_score {
                 t.confirmed = true;
             }
@@ -363,7 +388,10 @@ impl Tracker {
         let v = self.cfg.initial_rate_std * self.cfg.initial_rate_std;
         let floor = self.cfg.birth_prominence / self.smoothed.len() as f64;
         for z in &self.meas {
-            if z.used || z.height < floor || self.tracks.iter().any(|t| (wrap_deg(z.az - t.az)).abs() < self.cfg.merge_deg) {
+            if z.used
+                || z.height < floor
+                || self.tracks.iter().any(|t| (wrap_deg(z.az - t.az)).abs() < self.cfg.merge_deg)
+            {
                 continue;
             }
             let track = Track {
@@ -374,6 +402,7 @@ impl Tracker {
                 score: 1.0,
                 confirmed: false,
                 since_hit_s: 0.0,
+                since_strong_s: 0.0,
             };
             if self.tracks.len() < self.tracks.capacity() {
                 self.tracks.push(track);
@@ -430,7 +459,9 @@ mod tests {
     fn lobe(az: &[f64], centres: &[f64]) -> Vec<f64> {
         let mut e: Vec<f64> = az
             .iter()
-            .map(|a| 1.0 + centres.iter().map(|c| 3.0 * (-0.5 * (angle_diff_deg(*a, *c) / 8.0).powi(2)).exp()).sum::<f64>())
+            .map(|a| {
+                1.0 + centres.iter().map(|c| 200.0 * (-0.5 * (angle_diff_deg(*a, *c) / 2.5).powi(2)).exp()).sum::<f64>()
+            })
             .collect();
         let s: f64 = e.iter().sum();
         e.iter_mut().for_each(|v| *v /= s);
@@ -454,14 +485,16 @@ mod tests {
         let t = 249.0 * dt;
         assert!(angle_diff_deg(s[0].azimuth_deg, truth(t + cfg.lead_s)) < 1.5, "{s:?} vs {}", truth(t));
         assert!((s[0].rate_deg_s - 45.0).abs() < 5.0, "{s:?}");
-        // 0.3 s of silence: still reported, carried at its rate.
+        // 0.3 s of silence: still reported, carried at its rate (decaying with coast_rate_decay_s).
         for _ in 0..37 {
             tr.step(None);
         }
         let s2: Vec<TrackState> = tr.reported().collect();
         assert_eq!(s2.len(), 1);
         assert_eq!(s2[0].id, s[0].id);
-        assert!(angle_diff_deg(s2[0].azimuth_deg, s[0].azimuth_deg + 45.0 * 37.0 * dt) < 2.0, "{s2:?}");
+        let tau = cfg.coast_rate_decay_s;
+        let coasted = s[0].rate_deg_s * tau * (1.0 - (-37.0 * dt / tau).exp());
+        assert!(angle_diff_deg(s2[0].azimuth_deg, s[0].azimuth_deg + coasted) < 2.0 + 45.0 * cfg.lead_s, "{s2:?}");
         assert!(s2[0].azimuth_std_deg > s[0].azimuth_std_deg);
         // Past report_s it is no longer reported; past coast_s it is gone and a new lobe gets a new id.
         for _ in 0..100 {
@@ -487,10 +520,15 @@ mod tests {
         s.sort_by(|a, b| a.azimuth_deg.total_cmp(&b.azimuth_deg));
         assert_eq!(s.len(), 2, "{s:?}");
         assert!(angle_diff_deg(s[0].azimuth_deg, 12.0) < 1.5 && angle_diff_deg(s[1].azimuth_deg, 47.0) < 1.5, "{s:?}");
-        // The array turns 20 degrees counter-clockwise in one go: both sources fall by 20 in its frame, at once.
-        tr.rotate(20.0);
-        for _ in 0..50 {
-            tr.step(Some(&lobe(&az, &[-8.0, 27.0])));
+        // The array turns 20 degrees counter-clockwise at 100 deg/s (told each frame): both sources fall by 20 in
+        // its frame. The evidence follows lead_s late, as the features do.
+        let lag = TrackerConfig::default().lead_s / 0.008;
+        for k in 1..=125 {
+            if k <= 25 {
+                tr.rotate(0.8);
+            }
+            let turned = 0.8 * (k as f64 - lag).clamp(0.0, 25.0);
+            tr.step(Some(&lobe(&az, &[12.0 - turned, 47.0 - turned])));
         }
         let mut s: Vec<TrackState> = tr.reported().collect();
         s.sort_by(|a, b| a.azimuth_deg.total_cmp(&b.azimuth_deg));
