@@ -23,7 +23,8 @@ pub struct SslArgs {
     /// SSL constants. When the default file is absent the built-in values (identical) are used.
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Peaks CSV: time_s,peak,azimuth_deg,weight,left_deg,right_deg (one row per peak per frame).
+    /// Peaks CSV: time_s,peak,azimuth_deg,weight,left_deg,right_deg,track_id,rate_deg_s,azimuth_std_deg (one
+    /// row per peak per frame; track_id 0 and rate 0 with the tracker disabled).
     #[arg(long)]
     out: PathBuf,
     /// Optional weights CSV: time_s and one column per candidate azimuth.
@@ -72,7 +73,7 @@ pub fn run(args: &SslArgs) -> Result<()> {
     let audio = audio.resampled(cfg.sample_rate_hz)?;
     let mut loc = Localizer::new(geometry, cfg)?;
     let mut peaks_out = create(&args.out)?;
-    writeln!(peaks_out, "time_s,peak,azimuth_deg,weight,left_deg,right_deg")?;
+    writeln!(peaks_out, "time_s,peak,azimuth_deg,weight,left_deg,right_deg,track_id,rate_deg_s,azimuth_std_deg")?;
     let mut weights_out = match &args.weights {
         Some(p) => {
             let mut w = create(p)?;
@@ -96,8 +97,15 @@ pub fn run(args: &SslArgs) -> Result<()> {
             for (i, p) in f.peaks().iter().enumerate() {
                 writeln!(
                     peaks_out,
-                    "{:.4},{i},{:.1},{:.6},{:.1},{:.1}",
-                    f.time_s, p.azimuth_deg, p.weight, p.left_deg, p.right_deg
+                    "{:.4},{i},{:.2},{:.6},{:.2},{:.2},{},{:.2},{:.2}",
+                    f.time_s,
+                    p.azimuth_deg,
+                    p.weight,
+                    p.left_deg,
+                    p.right_deg,
+                    p.track_id,
+                    p.azimuth_rate_deg_s,
+                    p.azimuth_std_deg
                 )?;
             }
             if let Some(w) = weights_out.as_mut() {

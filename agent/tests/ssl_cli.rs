@@ -54,15 +54,21 @@ fn localises_a_48_khz_kinect_recording() {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = std::fs::read_to_string(&peaks).unwrap();
     let mut lines = text.lines();
-    assert_eq!(lines.next(), Some("time_s,peak,azimuth_deg,weight,left_deg,right_deg"));
+    assert_eq!(
+        lines.next(),
+        Some("time_s,peak,azimuth_deg,weight,left_deg,right_deg,track_id,rate_deg_s,azimuth_std_deg")
+    );
     let rows: Vec<Vec<f64>> = lines.map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
     let strongest: Vec<&Vec<f64>> = rows.iter().filter(|r| r[1] == 0.0 && r[0] > 0.9).collect();
     assert!(strongest.len() > 80, "{} frames with a peak after 0.9 s", strongest.len());
     let good = strongest.iter().filter(|r| (r[2] - az).abs() <= 5.0).count();
     assert!(good as f64 >= 0.95 * strongest.len() as f64, "{good} of {}", strongest.len());
     for r in &rows {
-        assert_eq!(r.len(), 6);
-        assert!(r[4] <= r[2] && r[2] <= r[5] && r[3] > 0.04 && r[3] <= 1.0, "{r:?}");
+        assert_eq!(r.len(), 9);
+        // The tracker's peaks take the weight of the weights' maximum nearest to them, which may be low while
+        // the weights still build up; the track id starts at 1 and the uncertainty is positive.
+        assert!(r[4] <= r[2] && r[2] <= r[5] && r[3] > 0.0 && r[3] <= 1.0, "{r:?}");
+        assert!(r[6] >= 1.0 && r[8] > 0.0, "{r:?}");
     }
     let w = std::fs::read_to_string(&weights).unwrap();
     let mut wl = w.lines();

@@ -6,7 +6,9 @@
 //! [`stft`] -> [`psd`] (smoothed cross-PSD, minimum tracking with MCMT thresholds from [`mcmt`], inter-frame
 //! spectral subtraction) -> [`ctf`] (CTF cross-relation RLS for all references at once) -> [`mixture`]
 //! (DP-RTF features with the consistency test, complex Gaussian mixture over D azimuths, exponentiated-gradient
-//! update) -> [`peaks`] (peaks and regions). [`Localizer`] is the streaming front door; [`srp::SrpPhat`] is the
+//! update; also each frame's own evidence, the mean over bins of each bin's posterior) -> [`tracker`] (one
+//! constant-velocity Kalman filter per source on the evidence's maxima: birth, association, coasting through
+//! pauses, rate and uncertainty) -> [`peaks`] (one peak per reported track, weight and region from the weights). [`Localizer`] is the streaming front door; [`srp::SrpPhat`] is the
 //! SRP-PHAT baseline on the same frames.
 //!
 //! Azimuths are in the mic frame (x, y in the array plane, z up), counter-clockwise from +x, in (-180, 180].
@@ -33,6 +35,15 @@
 //!   at 90 deg/s, mean error 8.7 deg told vs 24.8 deg not told). It shifts by whole steps once the turn reaches
 //!   three quarters of one ([`localizer::SHIFT_AT_STEPS`]), so the odometry's own yaw errors of a few degrees
 //!   are not fed back.
+//! - The reported peaks are not the weights' maxima but tracks (issue 18): the weights' memory made a talker
+//!   walking at 45 deg/s trail by 0.42 s (18 deg), two talkers 35 degrees apart blur into one peak, and a still
+//!   talker sit on the 5-degree grid. The tracker reads each frame's evidence, interpolates its maxima between
+//!   grid directions and leads by its rate the features' own lag (~0.15 s). On pyroomacoustics scenes
+//!   (tests/pra.rs, 17 scenes): 45 deg/s MAE 18.4 -> 3.2 deg, latency 0.42 -> 0.02 s; still off-grid 2.1 -> 0.55
+//!   deg; false peaks in 5 dB diffuse noise 17.5 -> 0.4 per second; two talkers 35 degrees apart both found in
+//!   26 -> 60 % of double-talk frames. The cost: a talker beside a louder steady motor, or in 5 dB noise, is
+//!   reported in fewer of his frames (35 % / 63 % against 88 % / 95 % from the weights). `[tracker] enabled =
+//!   false` gives the weights' maxima back.
 
 pub mod audio;
 pub mod bench;
