@@ -8,6 +8,16 @@
 //! are the measurements. The filter smooths them, carries each source through pauses at its rate, and its rate
 //! leads the reported azimuth by the features' lag. Births need a run of measurements at one place, so the
 //! scattered maxima that diffuse noise leaves in the evidence give no track.
+//!
+//! Alternatives measured on the pyroomacoustics scenes (tests/pra.rs; means over the variants):
+//! - evidence as the mean of each feature's own posterior (no joint bins): two talkers 35 degrees apart both
+//!   found in 11 % of double-talk frames (each pair's lobe is ~60 degrees wide); per-bin joint posteriors: 60 %.
+//! - bin temperature 0.6 / 1.0 at prominence 5: two talkers 72 % / 52 %, but 9 / 36 false peaks per second in 5 dB
+//!   noise; 0.45 with prominence 6: 64 %, noise unchanged, but af-ssl's own two-talker test (20 / 80 degrees) fell
+//!   from 100 % to 61 % of double-talk frames. Kept 0.3 and 5.
+//! - weak measurements (prominence 2) feeding existing tracks: two talkers 50 %, but 11.7 false peaks/s in noise.
+//! - lead 0.1 s -> 0.15 s: 45 deg/s MAE 4.2 -> 3.8 deg; measurement std 4 -> 10 deg: 3.8 -> 3.2 deg (the
+//!   measurements of successive frames are correlated, so a small std overfits their jitter).
 
 use serde::{Deserialize, Serialize};
 
