@@ -38,6 +38,11 @@ fn localises_a_48_khz_kinect_recording() {
     let wav = tmp("kinect.wav");
     Audio { sample_rate_hz: 48000, channels: x }.write_wav(&wav, 16, false).unwrap();
     let (peaks, weights) = (tmp("peaks.csv"), tmp("weights.csv"));
+    // The shipped constants with the tracker (off by default) switched on, so that its columns are filled.
+    let tracked_cfg = tmp("ssl-tracked.toml");
+    let shipped = std::fs::read_to_string(repo().join("configs/ssl.toml")).unwrap();
+    assert!(shipped.contains("\nenabled = false\n"), "configs/ssl.toml: [tracker] enabled");
+    std::fs::write(&tracked_cfg, shipped.replace("\nenabled = false\n", "\nenabled = true\n")).unwrap();
     let out = agent(&[
         "ssl",
         "--wav",
@@ -45,7 +50,7 @@ fn localises_a_48_khz_kinect_recording() {
         "--device",
         "configs/azure_kinect.toml",
         "--config",
-        "configs/ssl.toml",
+        tracked_cfg.to_str().unwrap(),
         "--out",
         peaks.to_str().unwrap(),
         "--weights",

@@ -80,7 +80,9 @@ pub struct TrackerConfig {
 impl Default for TrackerConfig {
     fn default() -> Self {
         Self {
-            enabled: true,
+            // Off until the masks are re-measured with it (issue 17): on the demo fleet (seed 1) spark1's
+            // `ssl+peers` odometry went from 0.0043 to 0.0247 m ATE with it, its talker's pixels no longer masked.
+            enabled: false,
             bin_temperature: 0.3,
             evidence_smoothing: 0.3,
             min_prominence: 5.0,

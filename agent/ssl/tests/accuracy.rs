@@ -218,7 +218,7 @@ fn talker_starting_beside_a_steady_machine_gets_his_own_peak() {
     };
     let (shipped, frames) = found(untracked(0.2));
     let (reference, _) = found(untracked(0.07));
-    let (tracked, _) = found(SslConfig::default());
+    let (tracked, _) = found(tracked());
     println!(
         "talker at {talker_az} deg beside a motor at {motor_az} deg ({kind}): tracker off: found within 10 deg in {:.1}% of {frames} frames (reference step: {:.1}%) | tracker: {:.1}%",
         100.0 * shipped,
@@ -392,7 +392,7 @@ fn turning_array_told_its_rotation_keeps_the_talker() {
     let mut x = moving_plane_wave(&g, traj, &dry, FS, C);
     add_sensor_noise(&mut x, SENSOR, 43);
     let run = |told: bool| {
-        let mut loc = af_ssl::Localizer::new(g.clone(), af_ssl::SslConfig::default()).unwrap();
+        let mut loc = af_ssl::Localizer::new(g.clone(), tracked()).unwrap();
         let chunk = (FS / 30.0).round() as usize;
         let mut out: Vec<(f64, Option<f64>, Option<f64>)> = Vec::new();
         let mut start = 0;

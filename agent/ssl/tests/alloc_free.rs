@@ -43,7 +43,10 @@ fn per_frame_processing_does_not_allocate() {
     let mut x = plane_wave(&g, 75.0, &src, 16000.0, 343.0);
     add_sensor_noise(&mut x, 0.01, 3);
     let interleaved: Vec<f32> = (0..x[0].len()).flat_map(|t| x.iter().map(move |c| c[t] as f32)).collect();
-    let mut loc = Localizer::new(g, SslConfig::default()).unwrap();
+    // The tracker (off by default) too: it must not allocate per frame either.
+    let mut cfg = SslConfig::default();
+    cfg.tracker.enabled = true;
+    let mut loc = Localizer::new(g, cfg).unwrap();
     let (mut frames, mut updated, mut peaks) = (0usize, 0usize, 0usize);
     ARMED.store(true, Ordering::SeqCst);
     // Odd chunk sizes so frames complete mid-chunk.

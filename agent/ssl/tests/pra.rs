@@ -196,10 +196,11 @@ fn grade(truth: &Truth, peaks: &[Vec<Peak>]) -> Figures {
     f
 }
 
-/// The shipped configuration; AF_PRA_TRACKER may hold a TOML `[tracker]` table body that replaces its tracker
+/// The shipped configuration with the tracker on; AF_PRA_TRACKER may hold a TOML `[tracker]` table body that replaces its tracker
 /// section, to measure alternatives (the assertions stay those of the issue).
 fn shipped() -> SslConfig {
     let mut cfg = SslConfig::default();
+    cfg.tracker.enabled = true;
     if let Ok(t) = std::env::var("AF_PRA_TRACKER") {
         cfg.tracker = toml::from_str(&t.replace(';', "\n")).expect("AF_PRA_TRACKER: a [tracker] table body");
         println!("tracker from AF_PRA_TRACKER: {:?}", cfg.tracker);

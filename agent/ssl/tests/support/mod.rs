@@ -26,7 +26,7 @@ pub struct Out {
 }
 
 pub fn run_dprtf(geometry: &ArrayGeometry, channels: &[Vec<f64>]) -> Vec<Out> {
-    run_dprtf_with(geometry, channels, SslConfig::default())
+    run_dprtf_with(geometry, channels, tracked())
 }
 
 pub fn run_dprtf_with(geometry: &ArrayGeometry, channels: &[Vec<f64>], cfg: SslConfig) -> Vec<Out> {
@@ -272,4 +272,11 @@ pub fn azimuths() -> Vec<f64> {
 
 pub fn noise(seed: u64) -> Noise {
     Noise::new(seed)
+}
+
+/// The shipped constants with the tracker (issue 18) switched on: what these accuracy tests measure.
+pub fn tracked() -> SslConfig {
+    let mut cfg = SslConfig::default();
+    cfg.tracker.enabled = true;
+    cfg
 }
