@@ -38,6 +38,8 @@ enum Command {
     MapBench(map_bench_cmd::MapBenchArgs),
     /// Wait for a running server's map to settle and print its fleet and ATE tables.
     Report(report_cmd::ReportArgs),
+    /// Check a running server's /healthz: exits 0 only when its store and ingest work (healthchecks).
+    Health(report_cmd::HealthArgs),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +50,7 @@ fn main() -> ExitCode {
         Command::Map(args) => map_cli::run(&args),
         Command::Serve(args) => af_server::ingest::serve::run(&args),
         Command::Report(args) => report_cmd::run(&args),
+        Command::Health(args) => report_cmd::health(&args),
         Command::MapBench(args) => map_bench_cmd::run(&args),
     };
     af_common::cli::exit_code("af-server", result)

@@ -72,3 +72,19 @@ pub fn run(args: &ReportArgs) -> Result<()> {
     af_common::out!("{}", get(&args.api, "/api/v1/ate?format=text")?);
     Ok(())
 }
+
+#[derive(clap::Args)]
+pub struct HealthArgs {
+    /// The server's HTTP API, host:port.
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    api: String,
+}
+
+/// `af-server health`: prints a running server's `/healthz` answer; succeeds only when it is healthy
+/// (store readable, ingest running and committing). Container healthchecks run it, so the image needs
+/// no HTTP client of its own.
+pub fn health(args: &HealthArgs) -> Result<()> {
+    let body = get(&args.api, "/healthz")?;
+    af_common::outln!("{}", body.trim_end());
+    Ok(())
+}

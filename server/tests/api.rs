@@ -10,7 +10,7 @@ use std::sync::Arc;
 use af_common::metrics::{self, EvalOptions};
 use af_common::tum::{self, Trajectory};
 use af_server::api::{self, ApiHandle, ApiState, LiveSource};
-use af_server::ingest::{FleetView, RobotView, Stats};
+use af_server::ingest::{FleetView, IngestHealth, RobotView, Stats};
 use common::*;
 use nalgebra::Isometry3;
 use serde_json::Value;
@@ -457,5 +457,48 @@ fn openapi_lists_every_route_and_every_listed_route_answers() {
             let r = request(addr, &method.to_uppercase(), &url, &[("Authorization", &auth)], body.as_bytes());
             assert_eq!(r.status, 200, "{method} {url}: {}", r.text());
         }
+    }
+}
+
+/// A link whose ingest reports `health`.
+struct Ingest(IngestHealth);
+
+impl LiveSource for Ingest {
+    fn fleet_view(&self) -> FleetView {
+        FleetView::default()
+    }
+    fn stats(&self) -> Stats {
+        Stats::default()
+    }
+    fn ingest_health(&self) -> Option<IngestHealth> {
+        Some(self.0.clone())
+    }
+}
+
+#[test]
+fn healthz_reports_whether_ingest_runs_and_commits() {
+    let dir = temp_dir("health");
+    let store = dir.join("store.sqlite");
+    write_store(&store);
+    let healthy = IngestHealth { running: true, last_commit_ms: Some(42), consecutive_failures: 0, last_error: None };
+    let failing = IngestHealth {
+        consecutive_failures: 3,
+        last_error: Some("database or disk is full".into()),
+        ..healthy.clone()
+    };
+    let stopped = IngestHealth { running: false, ..healthy.clone() };
+    for (health, status) in [(healthy, 200), (failing, 503), (stopped, 503)] {
+        let state = ApiState::new(&store, truth(), None).with_live(Arc::new(Ingest(health.clone())));
+        let h = api::spawn(api::bind("127.0.0.1:0").unwrap(), state).unwrap();
+        let r = get(h.local_addr(), "/healthz");
+        assert_eq!(r.status, status, "{health:?}");
+        let v = r.json();
+        assert_eq!(v["store"]["ok"], true, "the store is fine in every case");
+        assert_eq!(v["store"]["keyframes"], 63);
+        assert_eq!(v["ingest"]["ok"], status == 200);
+        assert_eq!(v["ingest"]["running"], health.running);
+        assert_eq!(v["ingest"]["consecutive_failures"], health.consecutive_failures);
+        assert_eq!(v["status"], if status == 200 { "ok" } else { "unavailable" });
+        h.shutdown().unwrap();
     }
 }

@@ -170,26 +170,45 @@ fn counters(state: &ApiState, store: &Store) -> Result<Stats, ApiError> {
     })
 }
 
+/// Health: the store answers a read, and (on a running server) the ingest thread runs and its last
+/// transaction committed. 200 with `"status": "ok"` when both hold, 503 with the failing part otherwise,
+/// so a container healthcheck restarts a server whose ingest stopped or whose store refuses writes.
 async fn healthz(State(state): State<ApiState>) -> Response {
-    let r = blocking(state, |state| {
-        let store = Store::open_read_only(state.store_path())?;
-        let keyframes = store.keyframe_count(None)?;
-        json_response(json!({
-            "status": "ok",
-            "keyframes": keyframes,
-            "graph_version": state.snapshots.get().graph_version,
-            "live": state.live.is_some(),
-        }))
-    })
-    .await;
-    match r {
-        Ok(r) => r,
-        Err(e) => (
-            StatusCode::SERVICE_UNAVAILABLE,
-            axum::Json(json!({ "status": "unavailable", "error": e.code, "detail": e.detail })),
-        )
-            .into_response(),
-    }
+    let ingest = state.live.as_ref().and_then(|l| l.ingest_health());
+    let path = state.store_path().to_path_buf();
+    let store = tokio::task::spawn_blocking(move || Store::open_read_only(&path)?.keyframe_count(None))
+        .await
+        .map_err(ApiError::internal)
+        .and_then(|r| r.map_err(ApiError::from));
+    let ingest_ok = ingest.as_ref().is_none_or(|h| h.ok());
+    let mut body = json!({
+        "live": state.live.is_some(),
+        "graph_version": state.snapshots.get().graph_version,
+        "ingest": ingest.as_ref().map(|h| json!({
+            "ok": ingest_ok,
+            "running": h.running,
+            "last_commit_ms": h.last_commit_ms,
+            "consecutive_failures": h.consecutive_failures,
+            "last_error": h.last_error,
+        })),
+    });
+    let store_ok = match store {
+        Ok(keyframes) => {
+            body["keyframes"] = json!(keyframes);
+            body["store"] = json!({ "ok": true, "keyframes": keyframes });
+            true
+        }
+        Err(e) => {
+            body["store"] = json!({ "ok": false, "error": e.code, "detail": e.detail });
+            body["error"] = json!(e.code);
+            body["detail"] = json!(e.detail);
+            false
+        }
+    };
+    let healthy = store_ok && ingest_ok;
+    body["status"] = json!(if healthy { "ok" } else { "unavailable" });
+    let code = if healthy { StatusCode::OK } else { StatusCode::SERVICE_UNAVAILABLE };
+    (code, axum::Json(body)).into_response()
 }
 
 fn robot_json(view: &View, state: &ApiState, stats: &Stats, id: &str) -> Result<Value, ApiError> {

@@ -36,7 +36,7 @@ pub use error::ApiError;
 pub use handlers::router;
 
 use crate::eval::GroundTruth;
-use crate::ingest::{FleetView, Server, ServerConfig, Stats};
+use crate::ingest::{FleetView, IngestHealth, Server, ServerConfig, Stats};
 
 /// The `[api]` table of `configs/server.toml`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -48,6 +48,9 @@ pub struct ApiConfig {
     pub listen: String,
     /// Bearer token that mutating requests (ground-truth uploads) must present; `None` disables them.
     pub token: Option<String>,
+    /// File holding the bearer token (e.g. a container secret under /run/secrets), read at start
+    /// instead of `token`; surrounding whitespace is dropped. Relative to the directory the server runs in.
+    pub token_file: Option<PathBuf>,
     /// Fleet file (`fleet.toml` or its folder) whose robots' dataset folders hold the ground truth
     /// served and evaluated; relative to the directory the server runs in.
     pub fleet: Option<PathBuf>,
@@ -61,6 +64,7 @@ impl Default for ApiConfig {
             enabled: true,
             listen: "127.0.0.1:8080".into(),
             token: None,
+            token_file: None,
             fleet: None,
             max_upload_bytes: 64 << 20,
         }
@@ -68,6 +72,17 @@ impl Default for ApiConfig {
 }
 
 impl ApiConfig {
+    /// Reads `token_file` into `token` (and clears it), so the token never has to be written in the
+    /// configuration file or on the command line.
+    pub fn read_token_file(&mut self) -> std::io::Result<()> {
+        if let Some(path) = self.token_file.take() {
+            let text = std::fs::read_to_string(&path)
+                .map_err(|e| std::io::Error::new(e.kind(), format!("api.token_file {}: {e}", path.display())))?;
+            self.token = Some(text.trim().to_string());
+        }
+        Ok(())
+    }
+
     /// Checks the table; `Err((key, reason))` as [`af_common::config::Validate`] reports it.
     pub fn check(&self) -> Result<(), (String, String)> {
         let err = |key: &str, reason: &str| Err((format!("api.{key}"), reason.to_string()));
@@ -78,6 +93,9 @@ impl ApiConfig {
             && (t.is_empty() || t.chars().any(|c| c.is_whitespace() || c.is_control()))
         {
             return err("token", "must be non-empty, without spaces or control characters");
+        }
+        if self.token.is_some() && self.token_file.is_some() {
+            return err("token_file", "give either token or token_file, not both");
         }
         if self.max_upload_bytes < 1024 {
             return err("max_upload_bytes", "must be at least 1024");
@@ -90,6 +108,10 @@ impl ApiConfig {
 pub trait LiveSource: Send + Sync {
     fn fleet_view(&self) -> FleetView;
     fn stats(&self) -> Stats;
+    /// Whether ingest runs and commits; `None` when the source has no ingest of its own (a stub).
+    fn ingest_health(&self) -> Option<IngestHealth> {
+        None
+    }
 }
 
 impl LiveSource for Server {
@@ -98,6 +120,9 @@ impl LiveSource for Server {
     }
     fn stats(&self) -> Stats {
         Server::stats(self)
+    }
+    fn ingest_health(&self) -> Option<IngestHealth> {
+        Some(Server::ingest_health(self))
     }
 }
 

@@ -68,7 +68,7 @@ pub fn document() -> Value {
         } })
     };
     let paths = json!({
-        "/healthz": { "get": op("Health: the store is readable.", vec![], json_ok("Healthy."), &["503"]) },
+        "/healthz": { "get": op("Health: the store answers a read and, on a running server, the ingest thread runs and its last transaction committed (`store`, `ingest`). 503 when either fails.", vec![], json_ok("Healthy."), &["503"]) },
         "/metrics": { "get": op("Prometheus metrics: keyframes, link bytes and rejections by reason, loops, graph version, optimisation time.", vec![],
             json!({ "description": "Prometheus text exposition format 0.0.4.", "content": { "text/plain": { "schema": { "type": "string" } } } }), &["503"]) },
         "/": { "get": op("The web viewer (HTML; polls the API every second).", vec![],

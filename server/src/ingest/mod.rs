@@ -44,6 +44,26 @@ pub use config::{IngestConfig, ServerConfig};
 pub use fleet::{FleetView, RobotView};
 pub use stats::{Counter, Stats};
 
+/// Whether the ingest thread runs and its last transactions committed, for `/healthz`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct IngestHealth {
+    /// The ingest thread is running (false once it stopped, or if it panicked).
+    pub running: bool,
+    /// Wall-clock time of the last committed batch, ms since the epoch (`None` before the first).
+    pub last_commit_ms: Option<i64>,
+    /// Batches that failed to commit since the last one that did (0: the store takes writes).
+    pub consecutive_failures: u64,
+    /// The last commit failure, kept until a batch commits again.
+    pub last_error: Option<String>,
+}
+
+impl IngestHealth {
+    /// Ingest works: the thread runs and the store took the last batch it was given.
+    pub fn ok(&self) -> bool {
+        self.running && self.consecutive_failures == 0
+    }
+}
+
 use crate::store::{Store, StoreError};
 
 /// Errors of the server link.
@@ -150,6 +170,7 @@ struct Shared {
     /// Publication counter of server messages (the envelope `seq` of acks, corrections, fleet states).
     published: AtomicU64,
     stop: AtomicBool,
+    health: Mutex<IngestHealth>,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -270,6 +291,7 @@ impl Server {
             commits: CommitSignal::default(),
             published: AtomicU64::new(0),
             stop: AtomicBool::new(false),
+            health: Mutex::new(IngestHealth { running: true, ..IngestHealth::default() }),
         });
         shared.commits.publish(last_id);
         let (tx, rx) = sync_channel(config.ingest.queue);
@@ -378,6 +400,11 @@ impl Server {
     /// The link counters (see [`stats`] for their names).
     pub fn stats(&self) -> Stats {
         lock(&self.shared.stats).clone()
+    }
+
+    /// Whether the ingest thread runs and commits (what `/healthz` reports).
+    pub fn ingest_health(&self) -> IngestHealth {
+        lock(&self.shared.health).clone()
     }
 
     /// The live view of the fleet.

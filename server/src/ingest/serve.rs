@@ -32,6 +32,10 @@ pub struct ServeArgs {
     /// HTTP API and viewer address instead of the configured one (`[api] listen`), e.g. 0.0.0.0:8080.
     #[arg(long)]
     pub api: Option<String>,
+    /// File holding the API's bearer token for uploads (instead of `[api] token` or `token_file`), e.g. a
+    /// compose secret: /run/secrets/af_api_token.
+    #[arg(long)]
+    pub api_token_file: Option<PathBuf>,
     /// Fleet file (`fleet.toml`): its robots' ground truth for the ATE endpoints, and their start poses
     /// when it says `known_starts = true` (instead of `[api] fleet`).
     #[arg(long)]
@@ -67,6 +71,14 @@ impl ServeArgs {
         if let Some(f) = &self.fleet_file {
             config.api.fleet = Some(f.clone());
         }
+        if let Some(f) = &self.api_token_file {
+            config.api.token = None;
+            config.api.token_file = Some(f.clone());
+        }
+        af_common::config::Validate::validate(&config)
+            .map_err(|(key, reason)| anyhow::anyhow!("{}: {key}: {reason}", self.config.display()))?;
+        // Checked again: the token read from the file obeys the same rules as one written in the file.
+        config.api.read_token_file()?;
         af_common::config::Validate::validate(&config)
             .map_err(|(key, reason)| anyhow::anyhow!("{}: {key}: {reason}", self.config.display()))?;
         Ok(config)

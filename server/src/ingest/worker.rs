@@ -46,6 +46,15 @@ impl Worker {
     }
 
     pub(super) fn run(mut self, rx: Receiver<Event>) -> Result<(), IngestError> {
+        // Marks the thread stopped however it ends, a panic included, so `/healthz` turns unhealthy.
+        struct Running<'a>(&'a Shared);
+        impl Drop for Running<'_> {
+            fn drop(&mut self) {
+                lock(&self.0.health).running = false;
+            }
+        }
+        let shared = self.shared.clone();
+        let _running = Running(&shared);
         let flush = Duration::from_millis(self.config.flush_interval_ms);
         let mut stopping = false;
         while !stopping {
@@ -75,9 +84,20 @@ impl Worker {
             if idle {
                 continue;
             }
-            if let Err(e) = self.process(batch) {
-                // Nothing of the batch was acknowledged; the agents resend it.
-                tracing::error!("ingest batch not stored: {e}");
+            match self.process(batch) {
+                Ok(()) => {
+                    let mut h = lock(&self.shared.health);
+                    h.last_commit_ms = Some(now_ms());
+                    h.consecutive_failures = 0;
+                    h.last_error = None;
+                }
+                Err(e) => {
+                    // Nothing of the batch was acknowledged; the agents resend it.
+                    tracing::error!("ingest batch not stored: {e}");
+                    let mut h = lock(&self.shared.health);
+                    h.consecutive_failures += 1;
+                    h.last_error = Some(e.to_string());
+                }
             }
         }
         Ok(())
