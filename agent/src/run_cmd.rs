@@ -10,7 +10,7 @@ use af_agent::fusion::peers::PeerBox;
 use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, replay_with};
 use af_agent::link::Link;
 use af_agent::link::stream::load_agent_config;
-use af_common::dataset::{Dataset, OpenOptions};
+use af_common::dataset::{Dataset, FrameRange, OpenOptions};
 use af_common::protocol::{Keyframe, KeyframeId, Pose};
 use af_common::tum;
 use af_vo::FrameResult;
@@ -58,6 +58,12 @@ pub struct RunArgs {
     /// does not.
     #[arg(long, default_value_t = 60.0)]
     drain_timeout: f64,
+    /// When the outbox already holds keyframes of this robot (the agent was restarted), carry on instead of
+    /// refusing: resend what the server has not acknowledged, and replay the recording from the first frame
+    /// after the last keyframe queued, in a new epoch (the odometry restarts from scratch, as a rebooted
+    /// robot's does; the server merges the new epoch by place recognition).
+    #[arg(long)]
+    resume: bool,
 }
 
 /// The link side of the replay: pacing, poses and keyframes out, peers in.
@@ -70,6 +76,20 @@ struct LiveHooks<'a> {
     frame_in_epoch: (u32, u64),
     keyframes: u64,
     last_progress: Instant,
+    /// Added to the odometry's epochs on the wire: a resumed replay continues after the outbox's last epoch.
+    epoch_offset: u32,
+    /// Keyframes queued in the current wire epoch, reported when the epoch ends (fault rehearsals compare
+    /// these with the store).
+    epoch_keyframes: Option<(u32, u64)>,
+}
+
+impl LiveHooks<'_> {
+    /// Reports the keyframes queued in the epoch that just ended (one stderr line per epoch).
+    fn close_epoch(&mut self) {
+        if let Some((epoch, n)) = self.epoch_keyframes.take() {
+            eprintln!("af-agent run: {}: epoch {epoch} queued {n} keyframes", self.robot);
+        }
+    }
 }
 
 impl ReplayHooks for LiveHooks<'_> {
@@ -91,6 +111,7 @@ impl ReplayHooks for LiveHooks<'_> {
         epoch: u32,
         t_odom_cam: &Isometry3<f64>,
     ) -> Option<(Isometry3<f64>, Vec<PeerBox>)> {
+        let epoch = epoch + self.epoch_offset;
         let correction = self.link.correction()?;
         let t_world_odom = correction.epochs.iter().find(|e| e.epoch == epoch)?.t_world_odom;
         let state = self.link.fleet_state()?;
@@ -104,14 +125,15 @@ impl ReplayHooks for LiveHooks<'_> {
     }
 
     fn frame(&mut self, r: &FrameResult) -> Result<(), ReplayError> {
-        if self.frame_in_epoch.0 != r.epoch {
-            self.frame_in_epoch = (r.epoch, 0);
+        let epoch = r.epoch + self.epoch_offset;
+        if self.frame_in_epoch.0 != epoch {
+            self.frame_in_epoch = (epoch, 0);
         }
         let frame = self.frame_in_epoch.1;
         self.frame_in_epoch.1 += 1;
         if r.state.is_tracked() {
             self.link
-                .send_pose(r.epoch, frame, &Pose { stamp: r.stamp, t_odom_cam: r.t_odom_cam })
+                .send_pose(epoch, frame, &Pose { stamp: r.stamp, t_odom_cam: r.t_odom_cam })
                 .map_err(|e| ReplayError::Hook(format!("fleet link: {e}")))?;
         }
         if self.last_progress.elapsed() >= Duration::from_secs(5) {
@@ -132,8 +154,14 @@ impl ReplayHooks for LiveHooks<'_> {
     }
 
     fn keyframe(&mut self, id: KeyframeId, keyframe: &Keyframe) -> Result<(), ReplayError> {
+        let epoch = id.epoch + self.epoch_offset;
+        self.link.send_keyframe(epoch, id.seq, keyframe).map_err(|e| ReplayError::Hook(format!("fleet link: {e}")))?;
         self.keyframes += 1;
-        self.link.send_keyframe(id.epoch, id.seq, keyframe).map_err(|e| ReplayError::Hook(format!("fleet link: {e}")))
+        if self.epoch_keyframes.is_some_and(|(e, _)| e != epoch) {
+            self.close_epoch();
+        }
+        self.epoch_keyframes.get_or_insert((epoch, 0)).1 += 1;
+        Ok(())
     }
 }
 
@@ -154,7 +182,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
     let config =
         load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &args.connect, args.outbox.as_deref())?;
-    let opts = ReplayOptions {
+    let mut opts = ReplayOptions {
         mode: args.mask,
         config: load_config(args.vo_config.as_deref())?,
         ssl: load_ssl(args.ssl_config.as_deref())?,
@@ -164,17 +192,48 @@ pub fn run(args: &RunArgs) -> Result<()> {
     };
     let link =
         Link::start(config, hello_from_calibration(&cal, "dataset replay")).context("starting the fleet link")?;
+    let mut epoch_offset = 0;
     if let Some(last) = link.last_keyframe_id() {
-        bail!(
-            "the outbox already holds keyframes of this robot (up to epoch {} seq {}): a dataset replay numbers its \
-             keyframes from the start, so give it a fresh outbox (--outbox) or delete the old one",
+        if !args.resume {
+            bail!(
+                "the outbox already holds keyframes of this robot (up to epoch {} seq {}): a dataset replay numbers \
+                 its keyframes from the start, so give it a fresh outbox (--outbox), delete the old one, or pass \
+                 --resume to carry on after it",
+                last.epoch,
+                last.seq
+            );
+        }
+        let after = link.last_keyframe_stamp().unwrap_or(f64::NEG_INFINITY);
+        epoch_offset = last.epoch + 1;
+        // Exactly this line tells a fault rehearsal how many keyframes the last epoch before the restart had.
+        eprintln!(
+            "af-agent run: {robot}: resuming after epoch {} seq {} (stamp {after:.3}): {} keyframes pending",
             last.epoch,
-            last.seq
+            last.seq,
+            link.status().pending.keyframes
         );
+        match dataset.frames().iter().position(|f| f.stamp > after) {
+            Some(start) => opts.frames = Some(FrameRange { start, end: None }),
+            None => {
+                eprintln!("af-agent run: {robot}: no frame after the last keyframe; only draining the outbox");
+                let drained = link.wait_drained(Duration::from_secs_f64(args.drain_timeout.max(0.0)));
+                let s = link.status();
+                link.close();
+                af_common::outln!(
+                    "robot={robot} sent_keyframes=0 acknowledged={} pending={}",
+                    s.acknowledged,
+                    s.pending.keyframes
+                );
+                if !drained {
+                    bail!("{} keyframes still unacknowledged after {} s", s.pending.keyframes, args.drain_timeout);
+                }
+                return Ok(());
+            }
+        }
     }
+    let frames = opts.frames.map_or(dataset.len(), |r| dataset.len() - r.start);
     eprintln!(
-        "af-agent run: {robot}: replaying {} frames of {} (mask {}, speed {})",
-        dataset.len(),
+        "af-agent run: {robot}: replaying {frames} frames of {} (mask {}, speed {}, first epoch {epoch_offset})",
         args.dataset.display(),
         args.mask,
         args.speed
@@ -187,8 +246,11 @@ pub fn run(args: &RunArgs) -> Result<()> {
         frame_in_epoch: (0, 0),
         keyframes: 0,
         last_progress: Instant::now(),
+        epoch_offset,
+        epoch_keyframes: None,
     };
     let result = replay_with(&args.dataset, &opts, &mut hooks);
+    hooks.close_epoch();
     let keyframes = hooks.keyframes;
     let r = match result {
         Ok(r) => r,

@@ -173,6 +173,11 @@ impl Link {
         lock(&self.shared.outbox).last_id()
     }
 
+    /// Stamp of the last keyframe ever queued, from the outbox (where a restarted replay resumes).
+    pub fn last_keyframe_stamp(&self) -> Option<f64> {
+        lock(&self.shared.outbox).last_stamp()
+    }
+
     /// Queues keyframe `(epoch, seq)` durably and wakes the sender. Ids must follow the outbox's order
     /// (next seq, or seq 0 of a later epoch) with increasing stamps within an epoch; the keyframe is
     /// checked against the server's limits first, so the outbox never holds what would be rejected.

@@ -106,6 +106,11 @@ impl Outbox {
         self.last
     }
 
+    /// Stamp of the last keyframe ever queued (`None` before the first).
+    pub fn last_stamp(&self) -> Option<f64> {
+        self.last.map(|_| self.last_stamp)
+    }
+
     /// Queues a keyframe's encoded message durably.
     pub fn push(&mut self, id: KeyframeId, stamp: f64, message: &[u8], now_ms: i64) -> Result<()> {
         let in_order = match self.last {
