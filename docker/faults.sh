@@ -5,8 +5,10 @@
 #      policy brings it back (store on its named volume);
 #   2. one robot loses its network: the first agent's container is disconnected from the fleet network at
 #      35 % for DISCONNECT_S seconds (default 20), then reconnected (its outbox queues meanwhile);
-#   3. one robot restarts: the last agent's container gets `docker restart` at 50 % (its outbox volume
-#      survives; it resends what is unacknowledged and resumes after its last keyframe, in a new epoch).
+#   3. one robot restarts: an agent's container gets `docker restart` at 50 %, by default the one whose network
+#      is cut (RESTART=first; RESTART=last picks the last robot instead), so the keyframes it queued while cut
+#      off must survive the restart in its outbox volume; it resends them once reconnected and resumes after
+#      its last keyframe, in a new epoch.
 # Then, from the store (sqlite3 on the server's volume) and the API, it checks:
 #   - every keyframe the agents queued (their logs: "epoch E queued N keyframes", "resuming after epoch E
 #     seq S") is stored exactly once: per robot and epoch, stored = distinct seqs = seqs 0..N-1, no gap;
@@ -17,7 +19,7 @@
 #   docker/faults.sh [SCENARIO.toml | DATA_DIR]   (default configs/scenarios/demo.toml)
 # CHECK_ONLY=1 repeats the checks on the answers a previous rehearsal left in $OUT/faults/, without running.
 # Environment: OUT, SEED, SPEED (default 0.5: the 20 s demo then lasts 40 s, room for the three faults),
-# DISCONNECT_S, RATIO, API_PORT (default 8090), NO_BUILD, IMAGE, BASE, CARGO_TARGET_DIR.
+# DISCONNECT_S, RESTART, RATIO, API_PORT (default 8090), NO_BUILD, IMAGE, BASE, CARGO_TARGET_DIR.
 # Needs on the host: docker, docker-compose, curl, jq, sqlite3 (apt-get install curl jq sqlite3).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -28,6 +30,7 @@ mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 export SPEED=${SPEED:-0.5} API_PORT=${API_PORT:-8090} IMAGE
 DISCONNECT_S=${DISCONNECT_S:-20}
+RESTART=${RESTART:-first}
 RATIO=${RATIO:-1.2}
 CHECK_ONLY=${CHECK_ONLY:-0}
 [ "$CHECK_ONLY" = 1 ] || build_image
@@ -67,7 +70,9 @@ faults() {
   # Looked up before the clock matters (docker-compose takes a second or two per call).
   server=$(container "$p" server)
   agent0=$(container "$p" "agent-${robots[0]}")
-  agentn=$(container "$p" "agent-${robots[-1]}")
+  restarted=${robots[0]}
+  [ "$RESTART" = first ] || restarted=${robots[-1]}
+  agentn=$(container "$p" "agent-$restarted")
   at "$(awk -v w="$wall" 'BEGIN { print 0.20 * w }')"
   pid=$(docker inspect -f '{{.State.Pid}}' "$server")
   log "server crash: SIGKILL to its process (host pid $pid)"
@@ -88,9 +93,9 @@ faults() {
   ) &
   local reconnect=$!
   at "$(awk -v w="$wall" 'BEGIN { print 0.50 * w }')"
-  log "robot restart: docker restart agent-${robots[-1]}"
+  log "robot restart: docker restart agent-$restarted"
   docker restart -t 5 "$agentn" >/dev/null
-  log "agent-${robots[-1]} running again"
+  log "agent-$restarted running again"
   wait $reconnect
 }
 
