@@ -45,3 +45,27 @@ fn commit_signal_wakes_waiters() {
     s.publish(3);
     assert_eq!(s.latest(), 5, "ids only grow");
 }
+
+#[test]
+fn token_file_is_read_trimmed_and_checked_like_the_token() {
+    let dir = std::env::temp_dir().join(format!("af-token-file-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join("api-token");
+    std::fs::write(&file, "s3cret-token\n").unwrap();
+    let text = std::fs::read_to_string(repo_file("configs/server.toml")).unwrap();
+    let with_file = text.replace("# token_file = \"secrets/api-token\"", &format!("token_file = {:?}", file.display()));
+    let mut c: ServerConfig = af_common::config::parse(&with_file, Path::new("s.toml")).unwrap();
+    c.api.read_token_file().unwrap();
+    assert_eq!((c.api.token.as_deref(), c.api.token_file.as_ref()), (Some("s3cret-token"), None));
+    // Both at once is refused; so is a token file holding a space.
+    let both = with_file.replace("# token = \"change-me\"", "token = \"change-me\"");
+    let e = af_common::config::parse::<ServerConfig>(&both, Path::new("s.toml")).unwrap_err().to_string();
+    assert!(e.contains("api.token_file"), "{e}");
+    std::fs::write(&file, "two words\n").unwrap();
+    let mut c: ServerConfig = af_common::config::parse(&with_file, Path::new("s.toml")).unwrap();
+    c.api.read_token_file().unwrap();
+    assert!(af_common::config::Validate::validate(&c).is_err(), "a token with a space");
+    c.api.token_file = Some(dir.join("missing"));
+    assert!(c.api.read_token_file().is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
+}
