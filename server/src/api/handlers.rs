@@ -172,7 +172,7 @@ fn counters(state: &ApiState, store: &Store) -> Result<Stats, ApiError> {
 
 /// Health: the store answers a read, and (on a running server) the ingest thread runs and its last
 /// transaction committed. 200 with `"status": "ok"` when both hold, 503 with the failing part otherwise,
-/// so a container healthcheck restarts a server whose ingest stopped or whose store refuses writes.
+/// so a container healthcheck reports a server whose ingest stopped or whose store refuses writes.
 async fn healthz(State(state): State<ApiState>) -> Response {
     let ingest = state.live.as_ref().and_then(|l| l.ingest_health());
     let path = state.store_path().to_path_buf();
