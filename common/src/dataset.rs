@@ -494,21 +494,8 @@ impl Dataset {
                 reason: format!("no depth image within {max_dt} s of any colour image in {RGB_LIST}"),
             });
         }
-        let gt_path = dir.join(GROUND_TRUTH_FILE);
-        let gt = if gt_path.is_file() { Some(tum::read_tum(&gt_path)?) } else { None };
-        let mut frames: Vec<FrameInfo> = pairs
-            .iter()
-            .enumerate()
-            .map(|(index, &(i, j))| FrameInfo {
-                index,
-                stamp: rgb[i].stamp,
-                depth_stamp: depth[j].stamp,
-                rgb_path: dir.join(&rgb[i].rel),
-                depth_path: dir.join(&depth[j].rel),
-                mask_path: None,
-                t_world_cam: gt.as_ref().and_then(|g| pose_at(g, rgb[i].stamp, max_dt)),
-            })
-            .collect();
+        let gt = read_ground_truth(dir)?;
+        let mut frames = paired_frames(dir, &rgb, &depth, &pairs, gt.as_ref(), max_dt);
         if dir.join(MASK_LIST).is_file() {
             let masks = text::read_list(dir, MASK_LIST)?;
             for (f, m) in associate_unique(&stamps_of(&frames), &stamps(&masks), max_dt) {
@@ -696,6 +683,37 @@ fn associate_unique(a: &[f64], b: &[f64], max_dt: f64) -> Vec<(usize, usize)> {
 /// Ground-truth pose at `t`: interpolated between the bracketing samples when they are at most `2 * max_dt`
 /// apart (a 100 Hz mocap stream), else the nearest sample within `max_dt`, else none (a gap in the
 /// ground truth).
+/// `groundtruth.txt` of a list-based layout (ours, TUM RGB-D), if the folder has one.
+fn read_ground_truth(dir: &Path) -> Result<Option<Trajectory>, DatasetError> {
+    let path = dir.join(GROUND_TRUTH_FILE);
+    Ok(if path.is_file() { Some(tum::read_tum(&path)?) } else { None })
+}
+
+/// The frames of associated colour/depth list entries `(rgb index, depth index)`, posed from the ground truth
+/// at the colour stamps where it has a pose within `max_dt`.
+fn paired_frames(
+    dir: &Path,
+    rgb: &[text::ListEntry],
+    depth: &[text::ListEntry],
+    pairs: &[(usize, usize)],
+    gt: Option<&Trajectory>,
+    max_dt: f64,
+) -> Vec<FrameInfo> {
+    pairs
+        .iter()
+        .enumerate()
+        .map(|(index, &(i, j))| FrameInfo {
+            index,
+            stamp: rgb[i].stamp,
+            depth_stamp: depth[j].stamp,
+            rgb_path: dir.join(&rgb[i].rel),
+            depth_path: dir.join(&depth[j].rel),
+            mask_path: None,
+            t_world_cam: gt.and_then(|g| pose_at(g, rgb[i].stamp, max_dt)),
+        })
+        .collect()
+}
+
 fn pose_at(gt: &Trajectory, t: f64, max_dt: f64) -> Option<Isometry3<f64>> {
     let (s, p) = (gt.stamps(), gt.poses());
     let k = s.partition_point(|&x| x < t);

@@ -18,9 +18,11 @@ use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 use super::text::{ListEntry, read_list};
-use super::{DEPTH_LIST, DatasetError, FrameInfo, GROUND_TRUTH_FILE, RGB_LIST, image_io, pose_at, seven_scenes};
+use super::{
+    DEPTH_LIST, DatasetError, FrameInfo, GROUND_TRUTH_FILE, RGB_LIST, image_io, paired_frames, read_ground_truth,
+    seven_scenes,
+};
 use crate::config::{self, Calibration};
-use crate::tum;
 
 /// Raw depth units per metre of the TUM RGB-D depth PNGs.
 pub const DEPTH_FACTOR: f64 = 5000.0;
@@ -284,21 +286,8 @@ pub(crate) fn open(dir: &Path, max_dt: f64, options: &TumOptions) -> Result<Open
             rgb.len()
         ));
     }
-    let gt_path = dir.join(GROUND_TRUTH_FILE);
-    let gt = if gt_path.is_file() { Some(tum::read_tum(&gt_path)?) } else { None };
-    let frames: Vec<FrameInfo> = pairs
-        .iter()
-        .enumerate()
-        .map(|(index, &(i, j))| FrameInfo {
-            index,
-            stamp: rgb[i].stamp,
-            depth_stamp: depth[j].stamp,
-            rgb_path: dir.join(&rgb[i].rel),
-            depth_path: dir.join(&depth[j].rel),
-            mask_path: None,
-            t_world_cam: gt.as_ref().and_then(|g| pose_at(g, rgb[i].stamp, max_dt)),
-        })
-        .collect();
+    let gt = read_ground_truth(dir)?;
+    let frames = paired_frames(dir, &rgb, &depth, &pairs, gt.as_ref(), max_dt);
     if let Some(g) = &gt {
         let posed = frames.iter().filter(|f| f.t_world_cam.is_some()).count();
         if posed < frames.len() {
