@@ -46,8 +46,9 @@ pub struct RunArgs {
     /// Outbox file (overrides the configuration).
     #[arg(long)]
     outbox: Option<PathBuf>,
-    /// Obstacle mask: none, ssl, peers, ssl+peers (peers from the server's fleet state), oracle.
-    #[arg(long, default_value = "ssl+peers")]
+    /// Obstacle mask: auto (every cue the dataset and the link can give), none, oracle, or ssl, motion, peers
+    /// (from the server's fleet state) joined by +.
+    #[arg(long, default_value = "auto")]
     mask: MaskMode,
     /// Replay speed: 1 is real time, 2 twice as fast, 0 as fast as the odometry runs.
     #[arg(long, default_value_t = 1.0)]

@@ -5,10 +5,11 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use af_agent::fusion::hello_from_calibration;
+use af_agent::fusion::bodies::BodyMasks;
 use af_agent::fusion::replay::{
     FrameRecord, MaskMode, ReplayError, ReplayHooks, ReplayOptions, VoConfig, gray_from_rgb, replay_dataset,
 };
+use af_agent::fusion::{Band, hello_from_calibration};
 use af_common::dataset::{Dataset, FrameRange, OpenOptions, TumOptions};
 use af_common::metrics::{EvalOptions, ate};
 use af_common::protocol::log::LogWriter;
@@ -38,8 +39,9 @@ pub struct VoArgs {
     /// Output trajectory, TUM format: T_odom_cam for every frame.
     #[arg(long)]
     out: PathBuf,
-    /// Obstacle mask: none, ssl, peers, ssl+peers, oracle.
-    #[arg(long, default_value = "none")]
+    /// Obstacle mask: auto (every cue the dataset can give), none, oracle, or ssl, motion, peers joined by +
+    /// (e.g. ssl+peers).
+    #[arg(long, default_value = "auto")]
     mask: MaskMode,
     /// Keyframe poses (TUM, T_odom_cam at creation; a comment line starts each epoch).
     #[arg(long)]
@@ -193,8 +195,9 @@ pub fn run(args: &VoArgs) -> Result<()> {
         );
     }
     eprintln!(
-        "vo: mask {} (obstacle half-width {:.3} m) | tracking {:.1} ms/frame, masks {:.1} ms/frame, wall {:.1} s",
+        "vo: mask {} (cues {}, obstacle half-width {:.3} m) | tracking {:.1} ms/frame, masks {:.1} ms/frame, wall {:.1} s",
         args.mask,
+        r.mode.cues(),
         r.obstacle_half_width,
         1e3 * r.track_seconds / r.frames.len().max(1) as f64,
         1e3 * r.mask_seconds / r.frames.len().max(1) as f64,
@@ -224,6 +227,45 @@ struct BenchFrame {
     gray: Vec<u8>,
     depth: DepthImage,
     stamp: f64,
+}
+
+/// Cost of the body masks per frame (wall, this thread's CPU), ms: the depth grid, following the bodies, the
+/// motion check, one SSL cue at the image centre, painting and dilation, on the frames as tracked.
+fn bench_masks(
+    config: &VoConfig,
+    cam: &Pinhole,
+    depth_range: (f64, f64),
+    frames: &[BenchFrame],
+    poses: &[(u32, nalgebra::Isometry3<f64>, bool)],
+) -> (f64, Option<f64>) {
+    // A level camera 1 m above the floor: the frames come without a robot frame; the cost does not depend on it.
+    let r = nalgebra::Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+    let t_base_cam = nalgebra::Isometry3::from_parts(
+        nalgebra::Translation3::new(0.0, 0.0, 1.0),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r)),
+    );
+    let m = &config.masks;
+    let mut bodies =
+        BodyMasks::new(m.segment.clone(), m.motion.clone(), true, m.obstacle_half_width, t_base_cam, depth_range);
+    let mut mask = af_agent::fusion::Mask::new(cam.width, cam.height);
+    let centre = Band { u0: cam.width as i64 * 2 / 5, u1: cam.width as i64 * 3 / 5 };
+    let (t, c) = (Instant::now(), af_ssl::bench::thread_cpu_s());
+    for (f, &(epoch, pose, tracked)) in frames.iter().zip(poses) {
+        mask.clear();
+        bodies.begin(&f.depth.data, cam, f.stamp);
+        let mut zs: Vec<f32> = f.depth.data.iter().step_by(97).copied().filter(|&z| z > 0.0).collect();
+        if !zs.is_empty() {
+            let k = zs.len() / 4;
+            let near = *zs.select_nth_unstable_by(k, f32::total_cmp).1 as f64;
+            bodies.sound(centre, near, f.stamp);
+        }
+        bodies.paint(&mut mask);
+        mask.dilate(m.margin_px);
+        bodies.measured(cam, f.stamp, epoch, pose, tracked);
+    }
+    let n = frames.len().max(1) as f64;
+    let cpu = af_ssl::bench::thread_cpu_s().zip(c).map(|(b, a)| 1e3 * (b - a) / n);
+    (1e3 * t.elapsed().as_secs_f64() / n, cpu)
 }
 
 fn bench_frames(args: &VoBenchArgs) -> Result<(Pinhole, f64, f64, Vec<BenchFrame>, String)> {
@@ -320,15 +362,18 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
     let mut tracker = Tracker::new(tracker_cfg, cam, dmin, dmax)?;
     let mut per_frame = Vec::with_capacity(n);
     let mut lost = 0;
+    let mut poses = Vec::with_capacity(n);
     let (t_all, c_all) = (Instant::now(), cpu());
     for (i, f) in frames.iter().enumerate() {
         let t = Instant::now();
         let r = tracker.track(i, f.stamp, &f.gray, &f.depth, None)?;
         per_frame.push(1e3 * t.elapsed().as_secs_f64());
         lost += !r.state.is_tracked() as usize;
+        poses.push((r.epoch, r.t_odom_cam, r.state.is_tracked()));
     }
     let total = t_all.elapsed().as_secs_f64();
     let track_cpu_ms = cpu().zip(c_all).map(|(b, a)| 1e3 * (b - a) / n as f64);
+    let (masks_ms, masks_cpu_ms) = bench_masks(&config, &cam, (dmin, dmax), &frames, &poses);
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     let ssl = match ssl_thread {
         Some(h) => match h.join() {
@@ -347,7 +392,8 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
     af_common::outln!(
         "vo-bench source=\"{source}\" frames={n} size={}x{} features={} track_fps={:.1} track_fps_cpu={} track_ms_mean={:.2} \
          track_ms_p50={:.2} track_ms_p95={:.2} track_cpu_ms={} extract_ms={:.2} extract_cpu_ms={} opencv_orb_ms={:.2} \
-         opencv_orb_cpu_ms={} extract_vs_opencv_orb={:.2} track_vs_opencv_orb={:.2} lost={lost} ssl_thread={ssl}",
+         opencv_orb_cpu_ms={} extract_vs_opencv_orb={:.2} track_vs_opencv_orb={:.2} masks_ms={:.2} masks_cpu_ms={} \
+         masks_vs_track={:.3} lost={lost} ssl_thread={ssl}",
         cam.width,
         cam.height,
         args.features,
@@ -363,6 +409,9 @@ pub fn bench(args: &VoBenchArgs) -> Result<()> {
         fmt(plain_cpu_ms),
         extract_ms / plain_ms,
         mean / plain_ms,
+        masks_ms,
+        fmt(masks_cpu_ms),
+        masks_ms / mean,
     );
     eprintln!(
         "vo-bench: features per frame: ours {:.0}, opencv {:.0}",

@@ -182,6 +182,10 @@ fn tum_copy_of_seven_scenes_gives_the_folder_trajectory() {
 /// The Python environment with rosbags, mcap, pillow and numpy (created on first use; AF_ROS_VENV overrides the
 /// default /var/cache/af-ros-venv).
 fn ros_python() -> PathBuf {
+    // The tests of this file run in parallel threads: on a new machine two of them would otherwise create the
+    // same environment at once, and one `python3 -m venv` fails on the other's half-made folder.
+    static CREATING: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _guard = CREATING.lock().unwrap_or_else(|e| e.into_inner());
     let venv = std::env::var_os("AF_ROS_VENV").map_or_else(|| PathBuf::from("/var/cache/af-ros-venv"), PathBuf::from);
     let python = venv.join("bin/python");
     let ready = |p: &Path| {

@@ -13,7 +13,10 @@ use crate::fleet_link::repo_root;
 /// data. A half-written dataset from an interrupted run is never used: generation goes to a temporary folder
 /// that is renamed when complete.
 pub fn generated(name: &str) -> PathBuf {
-    let root = PathBuf::from(option_env!("CARGO_TARGET_TMPDIR").unwrap_or("/tmp")).join("af-scenarios");
+    // Beside the test binaries (target/<profile>/af-scenarios): each target directory has its own af-sim, and
+    // two checkouts testing at once must not regenerate one shared cache under each other's readers.
+    let exe = std::env::current_exe().expect("the test binary's path");
+    let root = exe.ancestors().nth(2).map_or_else(|| PathBuf::from("/tmp"), PathBuf::from).join("af-scenarios");
     let dir = root.join(name);
     let scenario = format!("configs/scenarios/{name}.toml");
     // The device file and the shipped speech clips are read by the simulator too.

@@ -11,9 +11,9 @@
 //! Azimuth is counter-clockwise from mic +x seen from above, so a larger azimuth is further left in the image.
 //!
 //! The paper sizes the region per robot type (10 degrees for the Spark, 20 for the manipulator) "because
-//! large-sized moving targets obscure more pixels at the same distance". [`obstacle_to_band`] makes that
-//! physical: a body of a given half-width, at the depth of the nearest non-floor surface near the peak's
-//! column, covers `fx r / d` pixels either side of it; the band is the union of that and the SSL region.
+//! large-sized moving targets obscure more pixels at the same distance". Here the region only says where to
+//! look: [`obstacle_depth`] finds the nearest surface standing on the floor in its columns, and
+//! [`super::segment`] grows the body itself from there.
 
 use af_vo::Pinhole;
 use nalgebra::{Isometry3, Point3, Vector3};
@@ -134,34 +134,17 @@ pub const FLOOR_CLEARANCE: f64 = 0.1;
 /// Fewest depth samples in the window for a distance estimate; fewer fall back to the frame-wide rule.
 pub const MIN_DEPTH_SAMPLES: usize = 20;
 
-/// The physical obstacle-size prior behind an SSL peak: the sounding body is assumed to be up to
-/// `half_width` metres wide on either side of the source, and its distance is measured in the depth image.
+/// What is known of the bodies behind SSL peaks before looking: up to `half_width` metres wide either side of
+/// the source (it bounds how far a body is grown), standing on the floor of the robot's base frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ObstaclePrior {
     /// Horizontal half-width of the largest expected obstacle, metres.
     pub half_width: f64,
-    /// Half-width of the column window searched for the obstacle's depth, degrees of azimuth (the SSL
-    /// direction grid's step: the peak is not known more finely).
-    pub window_deg: f64,
     /// Pose of the camera in the robot's base frame, whose z = 0 plane is the floor.
     pub t_base_cam: Isometry3<f64>,
     /// Valid depth range of the sensor, metres.
     pub depth_min: f64,
     pub depth_max: f64,
-}
-
-/// Columns covered by an obstacle of horizontal half-width `half_width` metres whose facing surface is at
-/// camera depth `depth`, centred on column `u_center` (which may lie outside the image): `u_center -/+ fx r / d`,
-/// the exact span of a body facing the camera (on the optical axis, the angular half-width atan(r / d)).
-/// `None` when the span misses the image.
-pub fn obstacle_band(u_center: f64, half_width: f64, depth: f64, cam: &Pinhole) -> Option<Band> {
-    if !(depth > 0.0) || !(half_width >= 0.0) || !u_center.is_finite() {
-        return None;
-    }
-    let h = cam.fx * half_width / depth;
-    let (u0, u1) = ((u_center - h).floor() as i64, (u_center + h).ceil() as i64);
-    let w = cam.width as i64;
-    (u1 >= 0 && u0 <= w - 1).then(|| Band { u0: u0.max(0), u1: u1.min(w - 1) })
 }
 
 /// Height above the floor of camera-frame points: the base z of `t_base_cam * p`.
@@ -210,144 +193,6 @@ pub fn obstacle_depth(depth: &[f32], cam: &Pinhole, window: Band, prior: &Obstac
     }
     let k = ((zs.len() - 1) as f64 * NEAR_QUANTILE).round() as usize;
     Some(*zs.select_nth_unstable_by(k, f64::total_cmp).1)
-}
-
-/// The band an obstacle of the prior's size covers around an SSL peak at `peak_deg`: its depth measured in a
-/// window of `prior.window_deg` either side of the peak's column (placed at `locate_depth`, the frame-wide
-/// estimate), then the span of [`obstacle_band`] around the peak's column at that depth. `None` when the
-/// window is out of view, holds too little depth, or the body's span misses the image: the caller then keeps
-/// the SSL region alone.
-pub fn obstacle_to_band(
-    peak_deg: f64,
-    locate_depth: f64,
-    depth: &[f32],
-    cam: &Pinhole,
-    t_cam_mic: &Isometry3<f64>,
-    prior: &ObstaclePrior,
-) -> Option<ObstacleBand> {
-    if !(prior.half_width > 0.0) {
-        return None;
-    }
-    let a = azimuth_to_u(peak_deg - prior.window_deg, locate_depth, cam, t_cam_mic)?;
-    let b = azimuth_to_u(peak_deg + prior.window_deg, locate_depth, cam, t_cam_mic)?;
-    let window = Band { u0: a.min(b).floor() as i64, u1: a.max(b).ceil() as i64 };
-    let d = obstacle_depth(depth, cam, window, prior)?;
-    let u = azimuth_to_u(peak_deg, d, cam, t_cam_mic)?;
-    let band = obstacle_band(u, prior.half_width, d, cam)?;
-    Some(ObstacleBand { band, depth: d, far: d + 2.0 * prior.half_width })
-}
-
-/// The columns an obstacle behind an SSL peak covers, and how deep it reaches.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct ObstacleBand {
-    pub band: Band,
-    /// Depth of its nearest surface near the peak's column, metres.
-    pub depth: f64,
-    /// Camera depth its far side can reach: `depth` plus the body's largest extent (twice the prior's
-    /// half-width, a footprint's diagonal). Surfaces measured beyond it are background seen past the body.
-    pub far: f64,
-}
-
-/// Share of a column's rows a body must cover, above the floor and no deeper than its far side, for the
-/// column to be counted as the body's. A person or a robot within a few metres covers far more; a table leg
-/// or a thin pole less.
-pub const BODY_COLUMN_FRACTION: f64 = 0.1;
-/// Columns in a row that may fail the body test inside a body (depth dropouts at edges, a gap between an
-/// arm and the torso) before the body is taken to end.
-pub const BODY_GAP_COLUMNS: usize = 4;
-
-/// `band` widened over the neighbouring columns where the obstacle's body goes on: columns in which at least
-/// [`BODY_COLUMN_FRACTION`] of the rows hold a surface above the floor no deeper than `o.far`, followed outwards
-/// from either edge of `band` and at most `reach` metres (at the obstacle's depth) beyond it. An SSL peak
-/// trails a body crossing the view by a few degrees (the localiser smooths over about a tenth of a second):
-/// the band placed at the peak then covers only part of a close body, and what it leaves out carries features
-/// that move with the body, worse for the odometry than no mask at all. The depth image says where the body
-/// really is.
-pub fn grow_along_body(
-    band: Band,
-    o: &ObstacleBand,
-    depth: &[f32],
-    cam: &Pinhole,
-    prior: &ObstaclePrior,
-    reach: f64,
-) -> Band {
-    let (w, h) = (cam.width, cam.height);
-    if depth.len() != w * h || !(reach > 0.0) || !(o.depth > 0.0) || band.u0 > band.u1 {
-        return band;
-    }
-    let is_body_column = body_columns(depth, cam, prior, o.far);
-    let reach_px = (cam.fx * reach / o.depth).ceil() as i64;
-    // Walks outwards from `edge` by `step`; the last body column within reach, or `edge`.
-    let follow = |edge: i64, step: i64| {
-        let (mut last, mut gap, mut u) = (edge, 0, edge + step);
-        while (u - edge).abs() <= reach_px && u >= 0 && u < w as i64 {
-            if is_body_column(u as usize) {
-                last = u;
-                gap = 0;
-            } else {
-                gap += 1;
-                if gap > BODY_GAP_COLUMNS {
-                    break;
-                }
-            }
-            u += step;
-        }
-        last
-    };
-    Band { u0: follow(band.u0.max(0), -1), u1: follow(band.u1.min(w as i64 - 1), 1) }
-}
-
-/// The body test of [`grow_along_body`] for a body whose far side is at depth `far`.
-fn body_columns<'a>(
-    depth: &'a [f32],
-    cam: &'a Pinhole,
-    prior: &'a ObstaclePrior,
-    far: f64,
-) -> impl Fn(usize) -> bool + 'a {
-    let floor = FloorHeight::new(&prior.t_base_cam);
-    let (w, h) = (cam.width, cam.height);
-    let need = ((h / 2) as f64 * BODY_COLUMN_FRACTION).ceil() as usize;
-    move |u: usize| {
-        let mut n = 0;
-        for v in (0..h).step_by(2) {
-            let z = depth[v * w + u] as f64;
-            if z <= far && floor.is_body(cam, prior, u, v, z) {
-                n += 1;
-                if n >= need {
-                    return true;
-                }
-            }
-        }
-        false
-    }
-}
-
-/// The body an earlier frame's band `prev` covered, found again in a new depth image while its source is
-/// silent (a talker pausing between sentences): the nearest body in `prev`'s columns, if its depth moved by
-/// at most the prior's half-width, narrowed to the columns it still covers there and followed
-/// [`grow_along_body`] up to `reach` metres beyond them. `None` when no such body is left in those columns.
-pub fn refind_body(
-    prev: &ObstacleBand,
-    depth: &[f32],
-    cam: &Pinhole,
-    prior: &ObstaclePrior,
-    reach: f64,
-) -> Option<ObstacleBand> {
-    let (w, h) = (cam.width, cam.height);
-    if depth.len() != w * h || prev.band.u1 < 0 || prev.band.u0 > w as i64 - 1 {
-        return None;
-    }
-    let d = obstacle_depth(depth, cam, prev.band, prior)?;
-    if (d - prev.depth).abs() > prior.half_width {
-        return None;
-    }
-    let far = d + 2.0 * prior.half_width;
-    let is_body_column = body_columns(depth, cam, prior, far);
-    let (u0, u1) = (prev.band.u0.max(0), prev.band.u1.min(w as i64 - 1));
-    let first = (u0..=u1).find(|&u| is_body_column(u as usize))?;
-    let last = (first..=u1).rev().find(|&u| is_body_column(u as usize)).unwrap_or(first);
-    let o = ObstacleBand { band: Band { u0: first, u1: last }, depth: d, far };
-    Some(ObstacleBand { band: grow_along_body(o.band, &o, depth, cam, prior, reach), ..o })
 }
 
 #[cfg(test)]
@@ -435,7 +280,6 @@ mod tests {
         let r = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(m));
         ObstaclePrior {
             half_width,
-            window_deg: 5.0,
             t_base_cam: Isometry3::from_parts(Translation3::new(0.0, 0.0, 1.4), r),
             depth_min: 0.5,
             depth_max: 5.5,
@@ -463,19 +307,6 @@ mod tests {
     }
 
     #[test]
-    fn obstacle_spans_fx_r_over_d() {
-        let c = cam();
-        // 0.5 m either side at 2 m, centred: 319.5 -/+ 318 * 0.5 / 2 = 240 .. 399.
-        assert_eq!(obstacle_band(319.5, 0.5, 2.0, &c), Some(Band { u0: 240, u1: 399 }));
-        // The manipulator's half-diagonal 0.746 m at 1 m: 319.5 -/+ 237.23 = 82.27 .. 556.73.
-        assert_eq!(obstacle_band(319.5, 0.746, 1.0, &c), Some(Band { u0: 82, u1: 557 }));
-        // Centred beyond the right border, the body still reaches in: 700 - 159 = 541.
-        assert_eq!(obstacle_band(700.0, 0.5, 1.0, &c), Some(Band { u0: 541, u1: 639 }));
-        // Too far out to reach the image: 319.5 - 800 + 31.8 < 0.
-        assert_eq!(obstacle_band(-480.5, 0.2, 2.0, &c), None);
-    }
-
-    #[test]
     fn obstacle_depth_is_the_near_body_not_the_background_or_floor() {
         let c = cam();
         let prior = level_prior(0.5);
@@ -497,57 +328,5 @@ mod tests {
         // No valid depth, or a window out of the image: no estimate.
         assert_eq!(obstacle_depth(&vec![0.0; 640 * 480], &c, window, &prior), None);
         assert_eq!(obstacle_depth(&near, &c, Band { u0: 700, u1: 720 }, &prior), None);
-    }
-
-    #[test]
-    fn peaks_widen_to_the_obstacle() {
-        let t = Isometry3::from_parts(Translation3::identity(), r_cam_mic());
-        let c = cam();
-        // Straight ahead, body at 1.2 m with 0.5 m half-width: 319.5 -/+ 318 * 0.5 / 1.2 = 187 .. 452.
-        let near = scene(1.2, 3.0);
-        let o = obstacle_to_band(0.0, 3.0, &near, &c, &t, &level_prior(0.5)).unwrap();
-        assert_eq!(o.band, Band { u0: 187, u1: 452 });
-        assert!((o.depth - 1.2).abs() < 1e-6 && (o.far - 2.2).abs() < 1e-6, "{o:?}");
-        // No depth: no obstacle band (the SSL region alone is kept); zero size: the prior is off.
-        assert_eq!(obstacle_to_band(0.0, 3.0, &vec![0.0; 640 * 480], &c, &t, &level_prior(0.5)), None);
-        assert_eq!(obstacle_to_band(0.0, 3.0, &near, &c, &t, &level_prior(0.0)), None);
-        // Behind the camera there is no column to search.
-        assert_eq!(obstacle_to_band(180.0, 3.0, &near, &c, &t, &level_prior(0.5)), None);
-    }
-
-    #[test]
-    fn bands_follow_the_body_in_depth() {
-        let c = cam();
-        let prior = level_prior(0.2);
-        // The body at 1.2 m over columns 300..=339; a band that caught only a slice of it.
-        let near = scene(1.2, 3.0);
-        let o = ObstacleBand { band: Band { u0: 310, u1: 320 }, depth: 1.2, far: 1.6 };
-        assert_eq!(grow_along_body(o.band, &o, &near, &c, &prior, 0.5), Band { u0: 300, u1: 339 });
-        // No further than the reach: 318 * 0.02 / 1.2 = 5.3, so 6 columns either side.
-        assert_eq!(grow_along_body(o.band, &o, &near, &c, &prior, 0.02), Band { u0: 304, u1: 326 });
-        // A body too low to count (0.1 m of it above the floor clearance at 3 m: 6 of the 240 sampled rows).
-        let low = scene(3.0, 0.2);
-        let o = ObstacleBand { band: Band { u0: 310, u1: 320 }, depth: 3.0, far: 3.4 };
-        assert_eq!(grow_along_body(o.band, &o, &low, &c, &prior, 0.5), o.band);
-        // Reach 0 leaves the band alone.
-        assert_eq!(grow_along_body(o.band, &o, &near, &c, &prior, 0.0), o.band);
-    }
-
-    #[test]
-    fn silent_bodies_are_found_again_where_they_were() {
-        let c = cam();
-        let prior = level_prior(0.3);
-        // Last frame's band covered columns 280..=330; the body (300..=339 at 1.2 m) is still there.
-        let prev = ObstacleBand { band: Band { u0: 280, u1: 330 }, depth: 1.3, far: 1.9 };
-        let near = scene(1.2, 3.0);
-        let o = refind_body(&prev, &near, &c, &prior, 0.5).unwrap();
-        assert_eq!(o.band, Band { u0: 300, u1: 339 });
-        assert!((o.depth - 1.2).abs() < 1e-6 && (o.far - 1.8).abs() < 1e-6, "{o:?}");
-        // Gone from those columns (only the wall at 5 m, 3.7 m further than before): nothing to hold.
-        let prev_elsewhere = ObstacleBand { band: Band { u0: 100, u1: 150 }, ..prev };
-        assert_eq!(refind_body(&prev_elsewhere, &near, &c, &prior, 0.5), None);
-        // A body at a very different depth is another one.
-        let far_body = scene(3.0, 3.0);
-        assert_eq!(refind_body(&prev, &far_body, &c, &prior, 0.5), None);
     }
 }

@@ -93,6 +93,17 @@ impl Mask {
         }
     }
 
+    /// Masks the `w x h` pixels from `(u, v)`, clipped to the image.
+    pub fn fill_rect(&mut self, u: usize, v: usize, w: usize, h: usize) {
+        let (u1, v1) = ((u + w).min(self.width), (v + h).min(self.height));
+        if u >= u1 {
+            return;
+        }
+        for row in v.min(v1)..v1 {
+            self.data[row * self.width + u..row * self.width + u1].fill(1);
+        }
+    }
+
     /// Masks the pixels whose centres lie inside a convex polygon (vertices in either winding order, pixel
     /// coordinates, possibly far outside the image).
     pub fn fill_convex_polygon(&mut self, poly: &[Vector2<f64>]) {

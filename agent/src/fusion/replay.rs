@@ -3,15 +3,14 @@
 //! Frames are decoded in time order on a second thread (decoding a JPEG/PNG pair costs as much as tracking
 //! it) and handed over through a short queue. For each frame:
 //! 1. SSL, when the mode uses it, is fed the audio up to the frame's timestamp (audio and images share a
-//!    clock: `audio.txt` holds the time of the first sample), and the newest peaks with their obstacle
-//!    regions become vertical bands, each widened to cover a body of the obstacle-size prior (the largest
-//!    peer footprint of the fleet, else `masks.obstacle_half_width`) at the depth of the nearest surface
-//!    near the peak's column; within a band only what is not measured beyond that body's far side is
-//!    masked (`masks.depth_gate`), so a close obstacle does not hide the background behind it; the band
-//!    then follows the body sideways in the depth image (`masks.body_reach`: the peak trails a moving
-//!    body), and a body stays masked for a while after its source falls silent, re-found each frame where
-//!    it was (`masks.body_hold_s`); after each tracked frame the localiser is told how far the array turned
+//!    clock: `audio.txt` holds the time of the first sample); each of the newest peaks seeds a body in the
+//!    depth image ([`super::segment`]: the connected surface standing off the floor and the background near
+//!    the nearest depth in the peak's columns), or, where depth cannot say, masks the peak's columns where
+//!    depth is missing; after each tracked frame the localiser is told how far the array turned
 //!    (`masks.ssl_follows_odometry`);
+//!    the motion check ([`super::motion`]), when the mode uses it, seeds bodies where something moved into
+//!    the line of sight against the camera's ego-motion; bodies are followed from frame to frame
+//!    and kept `masks.segment.hold_s` after their last cue;
 //! 2. peers, when the mode uses them, are the other robots of the scenario's `fleet.toml` (the sibling
 //!    folders), posed from their ground truth at the frame's time, and projected as boxes from this
 //!    robot's own ground-truth camera pose: offline, ground truth stands in for the server's fleet state;
@@ -37,48 +36,60 @@ use image::GrayImage;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 
-use super::azimuth::{
-    Band, Column, ObstacleBand, ObstaclePrior, azimuth_to_column, grow_along_body, obstacle_to_band, refind_body,
-    region_to_band,
-};
+use super::azimuth::{Column, ObstaclePrior, azimuth_to_column, obstacle_depth, region_to_band};
+use super::bodies::BodyMasks;
 use super::export::KeyframeExporter;
 use super::mask::Mask;
+use super::motion::MotionConfig;
 use super::peers::{PeerBox, far_depth, project_box};
+use super::segment::SegmentConfig;
 
-/// Which obstacle prior masks the images.
+/// Which cues mask the images: any combination of `ssl` (bodies seeded by sound), `motion` (bodies seen moving
+/// against the camera's ego-motion) and `peers` (the other robots' boxes), or `oracle` (the simulator's masks), or
+/// `auto`: every cue the dataset and the run can give (SSL with audio and a microphone calibration, peers live
+/// from the fleet state or offline from the fleet's ground truth, motion always).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum MaskMode {
-    #[default]
-    None,
-    Ssl,
-    Peers,
-    SslPeers,
-    Oracle,
+pub struct MaskMode {
+    pub ssl: bool,
+    pub motion: bool,
+    pub peers: bool,
+    pub oracle: bool,
+    /// Cues that cannot be had are left out instead of refused.
+    pub auto: bool,
 }
 
 impl MaskMode {
+    pub const NONE: Self = Self { ssl: false, motion: false, peers: false, oracle: false, auto: false };
+    pub const AUTO: Self = Self { ssl: true, motion: true, peers: true, oracle: false, auto: true };
+    pub const ORACLE: Self = Self { oracle: true, ..Self::NONE };
+
     pub fn uses_ssl(self) -> bool {
-        matches!(self, Self::Ssl | Self::SslPeers)
+        self.ssl
     }
 
     pub fn uses_peers(self) -> bool {
-        matches!(self, Self::Peers | Self::SslPeers)
+        self.peers
     }
 
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Self::None => "none",
-            Self::Ssl => "ssl",
-            Self::Peers => "peers",
-            Self::SslPeers => "ssl+peers",
-            Self::Oracle => "oracle",
-        }
+    pub fn is_none(self) -> bool {
+        !(self.ssl || self.motion || self.peers || self.oracle)
+    }
+
+    /// The cues in use, `+`-joined (`none` without any).
+    pub fn cues(self) -> String {
+        let names: Vec<&str> =
+            [(self.ssl, "ssl"), (self.motion, "motion"), (self.peers, "peers"), (self.oracle, "oracle")]
+                .iter()
+                .filter(|(on, _)| *on)
+                .map(|(_, n)| *n)
+                .collect();
+        if names.is_empty() { "none".into() } else { names.join("+") }
     }
 }
 
 impl std::fmt::Display for MaskMode {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.as_str())
+        if self.auto { f.write_str("auto") } else { f.write_str(&self.cues()) }
     }
 }
 
@@ -86,14 +97,24 @@ impl FromStr for MaskMode {
     type Err = String;
 
     fn from_str(s: &str) -> Result<Self, String> {
+        let bad =
+            || format!("unknown mask mode {s:?} (expected auto, none, oracle, or ssl, motion, peers joined by +)");
         match s {
-            "none" => Ok(Self::None),
-            "ssl" => Ok(Self::Ssl),
-            "peers" => Ok(Self::Peers),
-            "ssl+peers" | "peers+ssl" => Ok(Self::SslPeers),
-            "oracle" => Ok(Self::Oracle),
-            _ => Err(format!("unknown mask mode {s:?} (expected none, ssl, peers, ssl+peers or oracle)")),
+            "auto" => return Ok(Self::AUTO),
+            "none" => return Ok(Self::NONE),
+            "oracle" => return Ok(Self::ORACLE),
+            _ => {}
         }
+        let mut m = Self::NONE;
+        for part in s.split('+') {
+            match part {
+                "ssl" => m.ssl = true,
+                "motion" => m.motion = true,
+                "peers" => m.peers = true,
+                _ => return Err(bad()),
+            }
+        }
+        Ok(m)
     }
 }
 
@@ -114,19 +135,13 @@ pub struct MaskConfig {
     /// Take the half-width from the scenario's `fleet.toml` next to the dataset when there is one: the
     /// largest footprint half-diagonal of the other robots (`obstacle_half_width` is then unused).
     pub obstacle_size_from_fleet: bool,
-    /// Inside an SSL band whose obstacle depth was measured, mask only what is not measured beyond the
-    /// obstacle's far side (its depth plus twice the half-width), and inside a peer box only what is not
-    /// measured [`PEER_GATE_SLACK`] beyond its farthest corner; false masks full bands and whole boxes.
+    /// Inside a peer box, mask only what is not measured [`PEER_GATE_SLACK`] beyond its farthest corner; false
+    /// masks whole boxes.
     pub depth_gate: bool,
-    /// With the depth gate: follow the obstacle's body in the depth image up to this many metres beyond its
-    /// band on either side ([`grow_along_body`]); 0 keeps the band.
-    pub body_reach: f64,
-    /// With the depth gate: keep masking a body found behind an SSL peak for up to this many seconds after its
-    /// source falls silent, wherever the depth image still shows it ([`refind_body`]); 0 = only while heard.
-    pub body_hold_s: f64,
-    /// Bodies are followed and held only when nearer than this, metres: a far band's depth gate already
-    /// masks everything in front of the body, and widening it there takes static structure rather than body.
-    pub body_max_depth: f64,
+    /// Bodies in the depth image, seeded by SSL peaks and motion regions and followed over frames.
+    pub segment: SegmentConfig,
+    /// The vision-only check for silent movers.
+    pub motion: MotionConfig,
     /// Turn the SSL weights with the array as the odometry measures the robot turning, so that they stay
     /// fixed to the room (af_ssl::Localizer::rotate_array); false leaves them in the array frame.
     pub ssl_follows_odometry: bool,
@@ -141,9 +156,8 @@ impl Default for MaskConfig {
             obstacle_half_width: 0.75,
             obstacle_size_from_fleet: true,
             depth_gate: true,
-            body_reach: 0.5,
-            body_hold_s: 1.0,
-            body_max_depth: 2.0,
+            segment: SegmentConfig::default(),
+            motion: MotionConfig::default(),
             ssl_follows_odometry: true,
         }
     }
@@ -171,11 +185,22 @@ impl VoConfig {
             });
         }
         let m = &cfg.masks;
+        let (g, mo) = (&m.segment, &m.motion);
         for (key, value, unit) in [
             ("obstacle_half_width", m.obstacle_half_width, "metres"),
-            ("body_reach", m.body_reach, "metres"),
-            ("body_max_depth", m.body_max_depth, "metres"),
-            ("body_hold_s", m.body_hold_s, "seconds"),
+            ("segment.jump_abs", g.jump_abs, "metres"),
+            ("segment.jump_rel", g.jump_rel, "metres per metre"),
+            ("segment.max_height", g.max_height, "metres"),
+            ("segment.reach", g.reach, "metres"),
+            ("segment.attached_fraction", g.attached_fraction, "(a share)"),
+            ("segment.hold_s", g.hold_s, "seconds"),
+            ("segment.seed_depth_abs", g.seed_depth_abs, "metres"),
+            ("segment.seed_depth_rel", g.seed_depth_rel, "metres per metre"),
+            ("segment.follow_depth", g.follow_depth, "metres"),
+            ("motion.baseline_s", mo.baseline_s, "seconds"),
+            ("motion.tol_abs", mo.tol_abs, "metres"),
+            ("motion.tol_rel", mo.tol_rel, "metres per metre"),
+            ("motion.max_fraction", mo.max_fraction, "(a share)"),
         ] {
             if !(value >= 0.0 && value.is_finite()) {
                 return Err(ReplayError::Config {
@@ -183,6 +208,12 @@ impl VoConfig {
                     message: format!("masks.{key} must be a finite number of {unit}, at least 0"),
                 });
             }
+        }
+        if g.step_px == 0 || g.step_px > 32 || mo.baseline_s == 0.0 {
+            return Err(ReplayError::Config {
+                path: path.into(),
+                message: "masks.segment.step_px must be 1 to 32 pixels and masks.motion.baseline_s positive".into(),
+            });
         }
         Ok(cfg)
     }
@@ -346,6 +377,8 @@ pub struct ReplayResult {
     pub wall_seconds: f64,
     /// Half-width of the SSL obstacle-size prior used, metres (0 when SSL is off or the prior is).
     pub obstacle_half_width: f64,
+    /// The cues that were used (`auto` resolved to those the dataset and run could give).
+    pub mode: MaskMode,
 }
 
 impl ReplayResult {
@@ -429,35 +462,62 @@ pub fn replay_dataset(
     hooks: &mut dyn ReplayHooks,
 ) -> Result<ReplayResult, ReplayError> {
     let dir = dataset.dir();
-    let mode = opts.mode;
+    // The cues actually used: `auto` leaves out those this dataset or run cannot give.
+    let mut mode = opts.mode;
     let cfg = &opts.config;
     let cal = dataset.calibration().clone();
     let cam = Pinhole::from_intrinsics(&cal.camera);
     let mode_err = |message: String| ReplayError::Mode { dir: dir.to_path_buf(), message };
 
-    let mut ssl = if mode.uses_ssl() {
-        Some(SslStream::open(dataset, &cal, &opts.ssl).map_err(|e| match e {
-            SslOpenError::Missing(m) => mode_err(m),
-            SslOpenError::Ssl(e) => ReplayError::Ssl(e),
-        })?)
+    let mut ssl = if mode.ssl {
+        match SslStream::open(dataset, &cal, &opts.ssl) {
+            Ok(s) => Some(s),
+            Err(SslOpenError::Missing(_)) if mode.auto => {
+                mode.ssl = false;
+                None
+            }
+            Err(SslOpenError::Missing(m)) => return Err(mode_err(m)),
+            Err(SslOpenError::Ssl(e)) => return Err(ReplayError::Ssl(e)),
+        }
     } else {
         None
     };
     let obstacle = ObstaclePrior {
-        half_width: if mode.uses_ssl() { obstacle_half_width(dir, dataset.robot_id(), &cfg.masks)? } else { 0.0 },
-        window_deg: 360.0 / opts.ssl.directions as f64,
+        half_width: if mode.ssl || mode.motion {
+            obstacle_half_width(dir, dataset.robot_id(), &cfg.masks)?
+        } else {
+            0.0
+        },
         t_base_cam: cal.robot.t_base_cam.to_isometry(),
         depth_min: cal.depth.min,
         depth_max: cal.depth.max,
     };
-    let offline_peers = mode.uses_peers() && !opts.live_peers;
-    let peers = if offline_peers { peer_tracks(dir, dataset)? } else { Vec::new() };
-    if offline_peers && !dataset.has_ground_truth() {
-        return Err(mode_err(
-            "--mask peers needs groundtruth.txt: offline, the robot's own camera pose comes from it".into(),
-        ));
+    let mut peers = Vec::new();
+    if mode.peers && !opts.live_peers {
+        let tracks = if dataset.has_ground_truth() {
+            peer_tracks(dir, dataset)
+        } else {
+            Err(mode_err(
+                "--mask peers needs groundtruth.txt: offline, the robot's own camera pose comes from it".into(),
+            ))
+        };
+        match tracks {
+            Ok(t) => peers = t,
+            Err(_) if mode.auto => mode.peers = false,
+            Err(e) => return Err(e),
+        }
     }
-    if mode == MaskMode::Oracle && dataset.frames().iter().all(|f| f.mask_path.is_none()) {
+    let mut bodies = (mode.ssl || mode.motion).then(|| {
+        BodyMasks::new(
+            cfg.masks.segment.clone(),
+            cfg.masks.motion.clone(),
+            mode.motion,
+            obstacle.half_width,
+            obstacle.t_base_cam,
+            (cal.depth.min, cal.depth.max),
+        )
+    });
+    if mode.oracle && dataset.frames().iter().all(|f| f.mask_path.is_none()) {
         return Err(mode_err("--mask oracle needs the simulator's masks (masks.txt and masks/)".into()));
     }
     if opts.score_masks && dataset.frames().iter().any(|f| f.mask_path.is_none()) {
@@ -471,10 +531,8 @@ pub fn replay_dataset(
     let mut part = Mask::new(cam.width, cam.height);
     let (mut track_s, mut mask_s) = (0.0, 0.0);
     let wall = Instant::now();
-    let want_oracle = mode == MaskMode::Oracle || opts.score_masks;
+    let want_oracle = mode.oracle || opts.score_masks;
     let mut exporter = KeyframeExporter::new();
-    // SSL obstacles of recent frames with when their source was last heard (`masks.body_hold_s`).
-    let mut held: Vec<(ObstacleBand, f64)> = Vec::new();
     let mut last_pose = (0u32, Isometry3::identity());
 
     let outcome: Result<(), ReplayError> = std::thread::scope(|scope| {
@@ -505,13 +563,16 @@ pub fn replay_dataset(
             hooks.before_frame(frame.stamp)?;
             let t0 = Instant::now();
             let gray = gray_from_rgb(frame.rgb.as_raw());
-            let use_mask = mode != MaskMode::None;
+            let use_mask = !mode.is_none();
+            if let Some(b) = bodies.as_mut() {
+                // Before the mask invalidates depth: the motion check keeps it as the frame's view.
+                b.begin(&frame.depth.data, &cam, frame.stamp);
+            }
             if use_mask {
                 mask.clear();
-                if let Some(s) = ssl.as_mut() {
+                if let (Some(s), Some(bm)) = (ssl.as_mut(), bodies.as_mut()) {
                     let t_cam_mic = s.t_cam_mic;
                     let peaks = s.advance_to(frame.stamp)?;
-                    let mut bodies: Vec<(ObstacleBand, f64)> = Vec::new();
                     if !peaks.is_empty() {
                         let depth = source_depth(&frame.depth.data, cfg.masks.min_source_distance);
                         for p in peaks {
@@ -524,50 +585,23 @@ pub fn replay_dataset(
                                 &t_cam_mic,
                                 cfg.masks.border_px,
                             );
-                            match obstacle_to_band(p.azimuth_deg, depth, &frame.depth.data, &cam, &t_cam_mic, &obstacle)
-                            {
-                                Some(o) if cfg.masks.depth_gate => {
-                                    let u = Band { u0: b.u0.min(o.band.u0), u1: b.u1.max(o.band.u1) };
-                                    // A source outside the view reaches in by the prior's half-width at most;
-                                    // what lies at the border is something else.
-                                    let inside = matches!(
-                                        azimuth_to_column(p.azimuth_deg, o.depth, &cam, &t_cam_mic),
-                                        Column::Inside(_)
-                                    );
-                                    let reach = if inside && o.depth <= cfg.masks.body_max_depth {
-                                        cfg.masks.body_reach
-                                    } else {
-                                        0.0
-                                    };
-                                    let g = grow_along_body(u, &o, &frame.depth.data, &cam, &obstacle, reach);
-                                    mask.fill_columns_nearer(g.u0, g.u1, &frame.depth, o.far);
-                                    if reach > 0.0 {
-                                        bodies.push((ObstacleBand { band: g, ..o }, frame.stamp));
-                                    }
-                                }
-                                Some(o) => {
-                                    mask.fill_columns(b.u0, b.u1);
-                                    mask.fill_columns(o.band.u0, o.band.u1);
-                                }
-                                None => mask.fill_columns(b.u0, b.u1),
-                            }
-                        }
-                    }
-                    if cfg.masks.depth_gate && cfg.masks.body_hold_s > 0.0 {
-                        // Bodies heard lately but silent now stay masked where the depth image still shows them.
-                        for (prev, heard) in std::mem::take(&mut held) {
-                            let overlaps = |o: &ObstacleBand| o.band.u0 <= prev.band.u1 && prev.band.u0 <= o.band.u1;
-                            if frame.stamp - heard > cfg.masks.body_hold_s || bodies.iter().any(|(o, _)| overlaps(o)) {
+                            if !matches!(azimuth_to_column(p.azimuth_deg, depth, &cam, &t_cam_mic), Column::Inside(_)) {
+                                // Out of view: the border strip, as the paper marks it.
+                                mask.fill_columns(b.u0, b.u1);
                                 continue;
                             }
-                            let found = refind_body(&prev, &frame.depth.data, &cam, &obstacle, cfg.masks.body_reach);
-                            if let Some(o) = found.filter(|o| o.depth <= cfg.masks.body_max_depth) {
-                                mask.fill_columns_nearer(o.band.u0, o.band.u1, &frame.depth, o.far);
-                                bodies.push((o, heard));
+                            let found = obstacle_depth(&frame.depth.data, &cam, b, &obstacle)
+                                .is_some_and(|near| bm.sound(b, near, frame.stamp));
+                            if !found {
+                                // Depth cannot say where the body is (none measured there, or the source is
+                                // out of the sensor's range): the SSL region's band where depth is missing.
+                                mask.fill_columns_nearer(b.u0, b.u1, &frame.depth, 0.0);
                             }
                         }
-                        held = bodies;
                     }
+                }
+                if let Some(bm) = bodies.as_ref() {
+                    bm.paint(&mut mask);
                 }
                 // A peer's box seen from `own` (T_world_cam), depth-gated like the SSL bands.
                 let mut add_peer = |own: &Isometry3<f64>, b: &PeerBox| {
@@ -598,7 +632,7 @@ pub fn replay_dataset(
                         }
                     }
                 }
-                if let Some(om) = oracle.as_ref().filter(|_| mode == MaskMode::Oracle) {
+                if let Some(om) = oracle.as_ref().filter(|_| mode.oracle) {
                     mask.union(om);
                 }
                 mask.dilate(cfg.masks.margin_px);
@@ -612,6 +646,9 @@ pub fn replay_dataset(
             mask_s += (t1 - t0).as_secs_f64();
             track_s += (t2 - t1).as_secs_f64();
             trajectory.push(frame.stamp, r.t_odom_cam)?;
+            if let Some(bm) = bodies.as_mut() {
+                bm.measured(&cam, frame.stamp, r.epoch, r.t_odom_cam, r.state.is_tracked());
+            }
             if let Some(s) = ssl.as_mut().filter(|_| cfg.masks.ssl_follows_odometry) {
                 s.follow_odometry(&r);
             }
@@ -645,6 +682,7 @@ pub fn replay_dataset(
         mask_seconds: mask_s,
         wall_seconds: wall.elapsed().as_secs_f64(),
         obstacle_half_width: obstacle.half_width,
+        mode,
     })
 }
 
@@ -889,11 +927,19 @@ mod tests {
 
     #[test]
     fn mask_modes_parse() {
-        for m in [MaskMode::None, MaskMode::Ssl, MaskMode::Peers, MaskMode::SslPeers, MaskMode::Oracle] {
-            assert_eq!(m.as_str().parse::<MaskMode>().unwrap(), m);
+        for text in ["auto", "none", "oracle", "ssl", "motion", "peers", "ssl+peers", "ssl+motion+peers"] {
+            let m: MaskMode = text.parse().unwrap();
+            assert_eq!(m.to_string(), text);
         }
-        assert!("ssl,peers".parse::<MaskMode>().is_err());
-        assert!(MaskMode::SslPeers.uses_ssl() && MaskMode::SslPeers.uses_peers() && !MaskMode::Oracle.uses_ssl());
+        let m: MaskMode = "peers+ssl".parse().unwrap();
+        assert!(m.uses_ssl() && m.uses_peers() && !m.motion && !m.oracle && !m.auto);
+        assert_eq!(m.to_string(), "ssl+peers");
+        let auto: MaskMode = "auto".parse().unwrap();
+        assert!(auto.ssl && auto.motion && auto.peers && auto.auto && !auto.oracle);
+        assert!(MaskMode::NONE.is_none() && !MaskMode::ORACLE.is_none());
+        for bad in ["", "ssl+", "sound", "oracle+ssl", "auto+ssl"] {
+            assert!(bad.parse::<MaskMode>().is_err(), "{bad:?} accepted");
+        }
     }
 
     #[test]
