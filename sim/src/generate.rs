@@ -4,7 +4,7 @@ use std::path::Path;
 use std::sync::mpsc;
 use std::time::Instant;
 
-use af_common::config::{Calibration, FleetConfig, FleetRobot, MicArrayConfig, PoseConfig, RobotConfig};
+use af_common::config::{Calibration, CameraIntrinsics, FleetConfig, FleetRobot, MicArrayConfig, PoseConfig, RobotConfig};
 use af_common::dataset::{DatasetWriter, DepthImage, SourceRow, write_fleet_config};
 use image::{GrayImage, RgbImage};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -71,19 +71,32 @@ pub fn source_rows(world: &World, scene: &AudioScene, robot: usize, t: f64) -> V
             continue;
         }
         let p: Point3<f64> = world.source_position(s, t);
-        let q = t_mic_world * p;
-        let mut az = q.y.atan2(q.x).to_degrees();
-        if az <= -180.0 {
-            az += 360.0;
-        }
-        let c = t_cam_world * p;
-        let in_view = c.z > 0.05 && {
-            let (u, v) = (cam.fx * c.x / c.z + cam.cx, cam.fy * c.y / c.z + cam.cy);
-            u >= -0.5 && v >= -0.5 && u < cam.width as f64 - 0.5 && v < cam.height as f64 - 0.5
-        };
-        rows.push(SourceRow { time: t, source: s.name.clone(), azimuth_deg: az, distance_m: q.coords.norm(), in_view });
+        rows.push(source_row(t, &s.name, &p, &t_mic_world, &t_cam_world, cam));
     }
     rows
+}
+
+/// The `sources.csv` row of source `name` at world point `p`, seen at time `t` by an array at `T_mic_world`
+/// whose colour camera (intrinsics `cam`) is at `T_cam_world`.
+pub fn source_row(
+    t: f64,
+    name: &str,
+    p: &Point3<f64>,
+    t_mic_world: &Isometry3<f64>,
+    t_cam_world: &Isometry3<f64>,
+    cam: &CameraIntrinsics,
+) -> SourceRow {
+    let q = t_mic_world * p;
+    let mut az = q.y.atan2(q.x).to_degrees();
+    if az <= -180.0 {
+        az += 360.0;
+    }
+    let c = t_cam_world * p;
+    let in_view = c.z > 0.05 && {
+        let (u, v) = (cam.fx * c.x / c.z + cam.cx, cam.fy * c.y / c.z + cam.cy);
+        u >= -0.5 && v >= -0.5 && u < cam.width as f64 - 0.5 && v < cam.height as f64 - 0.5
+    };
+    SourceRow { time: t, source: name.to_string(), azimuth_deg: az, distance_m: q.coords.norm(), in_view }
 }
 
 /// The calibration.toml of robot `i`.
@@ -105,7 +118,7 @@ pub fn calibration(world: &World, i: usize) -> Calibration {
     }
 }
 
-fn bar(show: bool, len: u64, what: &str) -> ProgressBar {
+pub(crate) fn bar(show: bool, len: u64, what: &str) -> ProgressBar {
     if !show {
         return ProgressBar::hidden();
     }

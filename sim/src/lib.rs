@@ -10,6 +10,7 @@
 
 pub mod audio;
 pub mod bench;
+pub mod composite;
 pub mod generate;
 pub mod geometry;
 pub mod lighting;

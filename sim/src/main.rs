@@ -1,6 +1,8 @@
 //! af-sim: multi-robot RGB-D and microphone-array dataset generator.
 use std::path::PathBuf;
 
+use af_common::dataset::FrameRange;
+use af_sim::composite::{CompositeOptions, DEFAULT_FRAMES, MoverMode};
 use af_sim::{LoadedScenario, Options, World};
 use anyhow::Context;
 use clap::{Parser, Subcommand};
@@ -59,6 +61,45 @@ enum Command {
         out: PathBuf,
         #[arg(long)]
         seed: Option<u64>,
+    },
+    /// Composites a simulated walking, talking body into real 7-Scenes frames: a one-robot fleet root with
+    /// oracle masks, the body's depth, array audio and the voice's true azimuths (sim/src/composite.rs).
+    Composite {
+        /// 7-Scenes sequence folder. Default: rgbd/7scenes-redkitchen-a in the data folder ($AF_DATA, default
+        /// ../shared/data).
+        #[arg(long)]
+        frames: Option<PathBuf>,
+        /// Only these frames of the sequence, `A-B` inclusive or `A-` (e.g. held-out frames).
+        #[arg(long)]
+        frames_range: Option<FrameRange>,
+        /// Output fleet root (created): fleet.toml and one robot folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the path, the texture and the speech.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// How the body uses its voice.
+        #[arg(long, value_enum, default_value = "talking")]
+        mover: MoverMode,
+        /// Robot id of the output.
+        #[arg(long, default_value = "kitchen")]
+        robot: String,
+        /// Device file for the microphone array and T_cam_mic.
+        #[arg(long, default_value = "configs/azure_kinect.toml")]
+        device: PathBuf,
+        /// Folder of speech WAVs for the voice.
+        #[arg(long, default_value = "configs/scenarios/speech")]
+        speech: PathBuf,
+        /// Height of the first camera above the floor, metres (default: measured from the depth, the lowest
+        /// horizontal surface; 1.4 when none is seen).
+        #[arg(long)]
+        floor_below: Option<f64>,
+        /// Threads.
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// No progress bars.
+        #[arg(long)]
+        quiet: bool,
     },
     /// Prints rendering frames per second and the audio real-time factor.
     Bench {
@@ -145,6 +186,60 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             af_common::outln!(
                 "{robot} at {time} s: moving bodies cover {:.1} % of the image; written to {}",
                 100.0 * f.dynamic_fraction(),
+                out.display()
+            );
+        }
+        Command::Composite {
+            frames,
+            frames_range,
+            out,
+            seed,
+            mover,
+            robot,
+            device,
+            speech,
+            floor_below,
+            threads,
+            quiet,
+        } => {
+            let frames = match frames {
+                Some(f) => f,
+                None => af_common::data::locate(DEFAULT_FRAMES).with_context(|| {
+                    format!(
+                        "no --frames and {DEFAULT_FRAMES} not found in the data folder (set {} or pass --frames)",
+                        af_common::data::DATA_ENV
+                    )
+                })?,
+            };
+            let opts = CompositeOptions {
+                range: frames_range,
+                seed,
+                mode: mover,
+                robot_id: robot,
+                floor_below,
+                threads,
+                progress: !quiet,
+                ..CompositeOptions::new(frames.clone(), device, speech)
+            };
+            let s = af_sim::composite::composite(&opts, &out)
+                .with_context(|| format!("compositing {} into {}", frames.display(), out.display()))?;
+            af_common::outln!(
+                "{}: {} frames (camera {:.2} m above the floor, gravity {:.1} deg from the cameras' mean down axis), the mover covers {:.1} % of the image on average, {:.1} % at most, at least 5 % in {} \
+                 frames{}; voice audible in {:.0} % of the frames{}; {:.1} s; fleet in {}",
+                opts.robot_id,
+                s.frames,
+                s.camera_height,
+                s.gravity_vs_cameras_deg,
+                100.0 * s.mean_dynamic,
+                100.0 * s.max_dynamic,
+                s.dynamic_frames,
+                match s.visible_distance {
+                    Some((a, b)) => format!(", seen at {a:.2}-{b:.2} m"),
+                    None => String::new(),
+                },
+                100.0 * s.audible_fraction,
+                if s.clipped_samples > 0 { format!(", {} audio samples clipped", s.clipped_samples) } else { String::new() },
+                s.seconds,
                 out.display()
             );
         }

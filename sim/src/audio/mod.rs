@@ -12,7 +12,7 @@ use rustfft::num_complex::Complex;
 
 use crate::geometry::Owner;
 use crate::rng::{self, Purpose};
-use crate::scenario::{LoadedScenario, SourceKind};
+use crate::scenario::{AudioConfig, LoadedScenario, SourceKind};
 use crate::world::{Source, World};
 use crate::{SimError, par};
 use acoustics::{PairGeometry, Room};
@@ -122,26 +122,34 @@ impl<'w> AudioScene<'w> {
 
     /// The digital recording of robot `robot`: channels in [-1, 1] (full scale), before 16-bit rounding.
     pub fn record(&self, robot: usize, threads: usize) -> Vec<Vec<f64>> {
-        let a = &self.world.scenario.audio;
         let mut p = self.propagate_sources(robot, &self.heard_by(robot), threads);
         let rel: Vec<Vector3<f64>> = self.mic_positions().iter().map(|q| q.coords).collect();
-        let ambient = diffuse_noise(&rel, self.len, self.fs, a.speed_of_sound, self.world.seed, robot as u64);
-        let amb_pa = signals::spl_to_pa(a.ambient_db_spl);
-        let sensor = signals::spl_to_pa(a.sensor_noise_db_spl);
-        // A full-scale sine has peak 1: its RMS pressure is the full-scale level.
-        let to_digital = 1.0 / (signals::spl_to_pa(a.full_scale_db_spl) * 2f64.sqrt());
-        for (m, ch) in p.iter_mut().enumerate() {
-            let mut r = rng::stream(self.world.seed, Purpose::SensorNoise, robot as u64, m as u64);
-            for (v, amb) in ch.iter_mut().zip(&ambient[m]) {
-                *v = (*v + amb_pa * amb + sensor * rng::normal(&mut r)) * to_digital;
-            }
-        }
+        digitise(&mut p, &rel, &self.world.scenario.audio, self.world.seed, robot as u64);
         p
     }
 
     /// Whether source `i` is audible at time `t` (within 30 dB of its level over the last 200 ms).
     pub fn audible(&self, i: usize, t: f64) -> bool {
         signals::audible(&self.signals[i], &self.world.sources[i].config, self.fs, t)
+    }
+}
+
+/// Turns sound pressure `p` at microphones `mics` (array frame, channel order; pascals) into the digital
+/// recording, channels in [-1, 1] (full scale) before 16-bit rounding: adds the room's diffuse background and
+/// each microphone's self-noise, then scales by the full-scale level. `stream` keeps the noise of different
+/// recordings (robots) of one seed independent.
+pub fn digitise(p: &mut [Vec<f64>], mics: &[Vector3<f64>], a: &AudioConfig, seed: u64, stream: u64) {
+    let n = p.first().map_or(0, |c| c.len());
+    let ambient = diffuse_noise(mics, n, a.sample_rate as f64, a.speed_of_sound, seed, stream);
+    let amb_pa = signals::spl_to_pa(a.ambient_db_spl);
+    let sensor = signals::spl_to_pa(a.sensor_noise_db_spl);
+    // A full-scale sine has peak 1: its RMS pressure is the full-scale level.
+    let to_digital = 1.0 / (signals::spl_to_pa(a.full_scale_db_spl) * 2f64.sqrt());
+    for (m, ch) in p.iter_mut().enumerate() {
+        let mut r = rng::stream(seed, Purpose::SensorNoise, stream, m as u64);
+        for (v, amb) in ch.iter_mut().zip(&ambient[m]) {
+            *v = (*v + amb_pa * amb + sensor * rng::normal(&mut r)) * to_digital;
+        }
     }
 }
 
