@@ -44,8 +44,8 @@ use af_common::config::{
 };
 use af_common::dataset::{Dataset, DatasetWriter, FrameRange, OpenOptions, SourceRow, write_fleet_config};
 use af_common::se3;
-use rand::Rng;
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use rand::Rng;
 
 use crate::SimError;
 use crate::audio::acoustics::{self, PairGeometry, Room};
@@ -275,11 +275,8 @@ impl Survey {
         let mut up = -prior;
         for cone in [35f64, 15.0, 7.0, 4.0] {
             let c = cone.to_radians().cos();
-            let sum: Vector3<f64> = samples
-                .iter()
-                .map(|(_, n)| if n.dot(&up) < 0.0 { -n } else { *n })
-                .filter(|n| n.dot(&up) > c)
-                .sum();
+            let sum: Vector3<f64> =
+                samples.iter().map(|(_, n)| if n.dot(&up) < 0.0 { -n } else { *n }).filter(|n| n.dot(&up) > c).sum();
             match sum.try_normalize(1e-9) {
                 Some(u) => up = u,
                 None => return Ok(None),
@@ -446,7 +443,8 @@ fn plan_path(
 fn mover_texture(seed: u64) -> Result<Texture, SimError> {
     let mut r = rng::stream(seed, Purpose::Texture, 0x17c1, 0);
     let pattern = [Pattern::Checker, Pattern::Tiles, Pattern::Bricks][(r.next_u32() % 3) as usize];
-    let dark = [rng::uniform_in(&mut r, 0.02, 0.2), rng::uniform_in(&mut r, 0.02, 0.2), rng::uniform_in(&mut r, 0.02, 0.2)];
+    let dark =
+        [rng::uniform_in(&mut r, 0.02, 0.2), rng::uniform_in(&mut r, 0.02, 0.2), rng::uniform_in(&mut r, 0.02, 0.2)];
     let hue = |r: &mut rand_chacha::ChaCha8Rng| {
         [rng::uniform_in(r, 0.3, 1.0), rng::uniform_in(r, 0.3, 1.0), rng::uniform_in(r, 0.3, 1.0)]
     };
@@ -585,7 +583,10 @@ pub fn composite(opts: &CompositeOptions, out: &Path) -> Result<CompositeSummary
     let open = OpenOptions { frames: opts.range, ..OpenOptions::default() };
     let ds = Dataset::open_with(&opts.frames, &open)?;
     if ds.layout() != af_common::dataset::Layout::SevenScenes {
-        return Err(invalid(&opts.frames, format!("a 7-Scenes sequence is needed, this is a {} folder", ds.layout().as_str())));
+        return Err(invalid(
+            &opts.frames,
+            format!("a 7-Scenes sequence is needed, this is a {} folder", ds.layout().as_str()),
+        ));
     }
     if let Some(h) = opts.floor_below
         && !(h.is_finite() && (0.5..=2.5).contains(&h))
@@ -633,8 +634,7 @@ pub fn composite(opts: &CompositeOptions, out: &Path) -> Result<CompositeSummary
     let t_level_world = t_world_level.inverse();
     let t_level_cam: Vec<Isometry3<f64>> = poses.iter().map(|p| t_level_world * p).collect();
     let occupied = survey.as_ref().map(|s| s.occupancy(&t_level_world)).unwrap_or_default();
-    let trajectory =
-        plan_path(&stamps, &t_level_cam, &occupied, opts.seed).map_err(|m| invalid(&opts.frames, m))?;
+    let trajectory = plan_path(&stamps, &t_level_cam, &occupied, opts.seed).map_err(|m| invalid(&opts.frames, m))?;
     let mut gr = rng::stream(opts.seed, Purpose::Texture, 0x17c3, 0);
     let mover = Mover {
         t_world_level,
@@ -716,7 +716,8 @@ pub fn composite(opts: &CompositeOptions, out: &Path) -> Result<CompositeSummary
     let t_cam_mic = device.t_cam_mic.to_isometry();
     let mouth = |t: f64| mover.mouth(t);
     let fan_at = |t: f64| cameras.t_world_cam(t) * Point3::from(FAN_IN_CAM);
-    let sources: [(&(dyn Fn(f64) -> Point3<f64> + Sync), &Vec<f64>); 2] = [(&mouth, &voice_signal), (&fan_at, &fan_signal)];
+    let sources: [(&(dyn Fn(f64) -> Point3<f64> + Sync), &Vec<f64>); 2] =
+        [(&mouth, &voice_signal), (&fan_at, &fan_signal)];
     let audio_bar = bar(opts.progress, 2, "audio");
     let parts = crate::par::map(&sources, opts.threads, |i, (src, signal)| {
         let g = Geometry { t0, t_room_world, cameras: &cameras, t_cam_mic, mics: &mics, source: *src };
@@ -764,13 +765,16 @@ pub fn composite(opts: &CompositeOptions, out: &Path) -> Result<CompositeSummary
         let image::DynamicImage::ImageLuma16(depth) = depth_img else {
             return Err(invalid(&info.depth_path, "depth is not a 16-bit grey PNG"));
         };
-        if (rgb.width(), rgb.height()) != (cam.width, cam.height) || (depth.width(), depth.height()) != (cam.width, cam.height) {
+        if (rgb.width(), rgb.height()) != (cam.width, cam.height)
+            || (depth.width(), depth.height()) != (cam.width, cam.height)
+        {
             return Err(read_err(format!("images are not {}x{}", cam.width, cam.height)));
         }
         let t = stamps[k];
         let t_world_body = mover.t_world_body(t);
         mover_track.push(t, t_world_body).map_err(|e| read_err(e.to_string()))?;
-        let frame = composite_frame(&cam, scale, &poses[k], &t_world_body, &mover, rgb.as_raw(), depth.as_raw(), opts.threads);
+        let frame =
+            composite_frame(&cam, scale, &poses[k], &t_world_body, &mover, rgb.as_raw(), depth.as_raw(), opts.threads);
         let fraction = frame.dynamic_fraction();
         if fraction > 0.0 {
             let d = (poses[k].translation.vector - t_world_body.translation.vector).norm();

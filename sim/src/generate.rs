@@ -4,7 +4,9 @@ use std::path::Path;
 use std::sync::mpsc;
 use std::time::Instant;
 
-use af_common::config::{Calibration, CameraIntrinsics, FleetConfig, FleetRobot, MicArrayConfig, PoseConfig, RobotConfig};
+use af_common::config::{
+    Calibration, CameraIntrinsics, FleetConfig, FleetRobot, MicArrayConfig, PoseConfig, RobotConfig,
+};
 use af_common::dataset::{DatasetWriter, DepthImage, SourceRow, write_fleet_config};
 use image::{GrayImage, RgbImage};
 use indicatif::{ProgressBar, ProgressStyle};

@@ -238,7 +238,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     None => String::new(),
                 },
                 100.0 * s.audible_fraction,
-                if s.clipped_samples > 0 { format!(", {} audio samples clipped", s.clipped_samples) } else { String::new() },
+                if s.clipped_samples > 0 {
+                    format!(", {} audio samples clipped", s.clipped_samples)
+                } else {
+                    String::new()
+                },
                 s.seconds,
                 out.display()
             );

@@ -125,7 +125,11 @@ fn composite_masks_depth_and_azimuths_follow_the_geometry() {
                 assert_eq!(depth_out[i], (z * 1000.0).round() as u16, "frame {k} ({x}, {y}) depth");
                 in_frame += 1;
             } else {
-                assert_eq!(&rgb_out.as_raw()[3 * i..3 * i + 3], &rgb_in.as_raw()[3 * i..3 * i + 3], "frame {k} ({x}, {y})");
+                assert_eq!(
+                    &rgb_out.as_raw()[3 * i..3 * i + 3],
+                    &rgb_in.as_raw()[3 * i..3 * i + 3],
+                    "frame {k} ({x}, {y})"
+                );
                 let want = if real == u16::MAX { 0 } else { real };
                 assert_eq!(depth_out[i], want, "frame {k} ({x}, {y}) depth");
             }
