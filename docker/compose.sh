@@ -7,11 +7,12 @@
 #     2. generates the scenario into $OUT/<name> with af-sim unless it is there (a DATA_DIR is used as is);
 #     3. writes $OUT/compose/<fleet>.yml from DATA_DIR/fleet.toml and starts it as compose project
 #        af-<fleet> from empty volumes (a replay starts from scratch); the API token is a compose secret
-#        ($OUT/compose/secrets/api-token, created once, never in an image);
+#        ($OUT/compose/secrets/api-token, created once, never in an image); the link is mutual TLS with the
+#        server's access control, the certificates made on the first run into $OUT/compose/certs/<fleet>;
 #     4. waits for every agent to finish its recording, then prints the fleet and ATE tables from the API;
 #     5. KEEP=1 (default) leaves the deployment up (API and viewer on http://127.0.0.1:$API_PORT/);
 #        KEEP=0 takes it down, volumes included.
-#   docker/compose.sh generate DATA_DIR [TOKEN_FILE]   only prints the compose file of DATA_DIR's fleet.
+#   docker/compose.sh generate DATA_DIR [TOKEN_FILE [CERT_DIR]]   only prints the compose file of DATA_DIR's fleet.
 # Environment: OUT (default ./out), SEED, SPEED (replay speed, default 1), API_PORT (default 8080), PROJECT
 # (compose project name, default af-<fleet>), KEEP, NO_BUILD, IMAGE, BASE, CARGO_TARGET_DIR, TIMEOUT (s).
 set -euo pipefail
@@ -22,9 +23,10 @@ mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 
 if [ "${1:-}" = generate ]; then
-  [ $# -ge 2 ] || die "usage: docker/compose.sh generate DATA_DIR [TOKEN_FILE]"
+  [ $# -ge 2 ] || die "usage: docker/compose.sh generate DATA_DIR [TOKEN_FILE [CERT_DIR]]"
   data=$(cd "$2" && pwd)
-  generate_compose "$data" "$(realpath -m "${3:-$OUT/compose/secrets/api-token}")"
+  generate_compose "$data" "$(realpath -m "${3:-$OUT/compose/secrets/api-token}")" \
+    "$(realpath -m "${4:-$OUT/compose/certs/$(fleet_name "$data/fleet.toml")}")"
   exit 0
 fi
 
@@ -37,7 +39,10 @@ project=${PROJECT:-af-$fleet}
 file=$OUT/compose/$fleet.yml
 token=$OUT/compose/secrets/api-token
 api_token "$token"
-generate_compose "$data" "$token" > "$file"
+certs=$OUT/compose/certs/$fleet
+echo "== fleet certificates in $certs"
+fleet_certs "$data" "$certs"
+generate_compose "$data" "$token" "$certs" > "$file"
 robots=$(fleet_robots "$data/fleet.toml" | awk '{print $1}' | xargs)
 dc() { compose_cmd -p "$project" -f "$file" "$@"; }
 

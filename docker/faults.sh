@@ -45,6 +45,8 @@ if [ "$CHECK_ONLY" != 1 ]; then
 fi
 token=$work/secrets/api-token
 api_token "$token"
+certs=$work/certs
+[ "$CHECK_ONLY" = 1 ] || fleet_certs "$data" "$certs"
 api=127.0.0.1:$API_PORT
 # Wall time of the recording at this speed, from the first robot's ground truth (or its colour stamps).
 stamps=$data/${folders[0]}/groundtruth.txt
@@ -103,7 +105,7 @@ faults() {
 run() {
   local p=$1 with_faults=$2 project
   project=$(project_of "$p")
-  generate_compose "$data" "$token" > "$work/$p.yml"
+  generate_compose "$data" "$token" "$certs" > "$work/$p.yml"
   dc "$p" down -v --remove-orphans >/dev/null 2>&1 || true
   echo "== $p run: compose project $project, API on http://$api/"
   dc "$p" up -d 2>&1 | sed 's/^/   /'

@@ -7,7 +7,11 @@
 #      fast as the odometry runs), with SSL + peer masks, keyframes and poses over zenoh;
 #   4. when the agents are done and the map has settled, print the per-robot ATE table from the server's API;
 #   5. leave the server (API and viewer) up until interrupted (KEEP_SERVER=0 stops it instead).
-# Environment: OUT (results, default ./out), SCENARIO, SEED, SPEED, API (host:port), ZENOH (endpoint), CARGO_TARGET_DIR.
+# The link is mutual TLS with the server's access control from the fleet's roster: the certificates are made on
+# the first run into $OUT/certs/<scenario> (af-server fleet certs; later runs reuse them). INSECURE=1 runs plain
+# TCP instead (no encryption, no identity, no access control; both binaries warn).
+# Environment: OUT (results, default ./out), SCENARIO, SEED, SPEED, API (host:port), ZENOH (endpoint), INSECURE,
+# CARGO_TARGET_DIR.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${OUT:-$PWD/out}
@@ -18,7 +22,14 @@ data="$OUT/$name"
 seed=${SEED:-1}
 SPEED=${SPEED:-1}
 API=${API:-127.0.0.1:8080}
-ZENOH=${ZENOH:-tcp/127.0.0.1:7447}
+INSECURE=${INSECURE:-0}
+if [ "$INSECURE" = 1 ]; then
+  ZENOH=${ZENOH:-tcp/127.0.0.1:7447}
+  link=(--insecure)
+else
+  ZENOH=${ZENOH:-tls/127.0.0.1:7447}
+  link=()
+fi
 KEEP_SERVER=${KEEP_SERVER:-1}
 
 if [ ! -f "$data/fleet.toml" ]; then
@@ -33,6 +44,13 @@ robots=()
 for d in "$data"/*/; do [ -f "$d/calibration.toml" ] && robots+=("$(basename "$d")"); done
 [ ${#robots[@]} -gt 0 ] || { echo "error: no robot folders in $data" >&2; exit 1; }
 
+if [ "$INSECURE" != 1 ]; then
+  certs="$OUT/certs/$name"
+  echo "== fleet certificates in $certs"
+  "$bin/af-server" fleet certs --fleet-file "$data/fleet.toml" --out "$certs"
+  link=(--tls-dir "$certs")
+fi
+
 run="$OUT/run"
 rm -rf "$run"
 mkdir -p "$run"
@@ -42,7 +60,7 @@ trap cleanup EXIT INT TERM
 
 echo "== starting af-server (fleet $fleet, zenoh $ZENOH, API http://$API/)"
 "$bin/af-server" serve --config configs/server.toml --listen "$ZENOH" --store "$run/server.sqlite" --fleet "$fleet" \
-  --api "$API" --fleet-file "$data/fleet.toml" > "$run/server.log" 2>&1 &
+  --api "$API" --fleet-file "$data/fleet.toml" "${link[@]}" > "$run/server.log" 2>&1 &
 server=$!
 pids+=("$server")
 for _ in $(seq 1 100); do
@@ -56,7 +74,7 @@ echo "== starting ${#robots[@]} agents: ${robots[*]} (speed $SPEED)"
 agents=()
 for r in "${robots[@]}"; do
   "$bin/af-agent" run --dataset "$data/$r" --config configs/agent.toml --robot "$r" --fleet "$fleet" \
-    --connect "$ZENOH" --outbox "$run/outbox-$r.sqlite" --speed "$SPEED" --out "$run/$r-odom.txt" \
+    --connect "$ZENOH" "${link[@]}" --outbox "$run/outbox-$r.sqlite" --speed "$SPEED" --out "$run/$r-odom.txt" \
     > >(sed -u "s/^/[$r] /") 2> >(sed -u "s/^/[$r] /" >&2) &
   agents+=("$!")
   pids+=("$!")

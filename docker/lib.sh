@@ -91,10 +91,29 @@ api_token() {
   fi
 }
 
-# generate_compose DATA TOKEN_FILE: the compose file of the dataset's fleet on stdout: one server, one
-# agent per robot of DATA/fleet.toml, named volumes for the store and each outbox, the token as a secret.
+# fleet_certs DATA DIR: the fleet's certificates for DATA/fleet.toml in DIR (af-server fleet certs on the host:
+# the first run makes the CA and every certificate, later ones only what is missing), the server's also naming
+# `server`, its compose service. Each container gets its own key only, bind-mounted, so the keys (0600) are
+# handed to the containers' user, uid 65534: as root, or through sudo.
+fleet_certs() {
+  local data=$1 dir=$2
+  "$bin/af-server" fleet certs --fleet-file "$data/fleet.toml" --out "$dir" --san server | sed 's/^/   /'
+  local keys=("$dir"/server.key "$dir"/robot-*.key)
+  if [ "$(id -u)" = 0 ]; then
+    chown 65534:65534 "${keys[@]}"
+  elif command -v sudo >/dev/null; then
+    sudo chown 65534:65534 "${keys[@]}"
+  else
+    die "cannot give the keys in $dir to the containers' uid 65534: run as root, or chown them yourself"
+  fi
+}
+
+# generate_compose DATA TOKEN_FILE CERT_DIR: the compose file of the dataset's fleet on stdout: one server, one
+# agent per robot of DATA/fleet.toml, named volumes for the store and each outbox, the token as a secret, the
+# link over mutual TLS with each container's certificate and key from CERT_DIR (fleet_certs; the CA's key
+# stays on the host).
 generate_compose() {
-  local data=$1 token=$2 fleet robots
+  local data=$1 token=$2 certs=$3 fleet robots
   fleet=$(fleet_name "$data/fleet.toml")
   [ -n "$fleet" ] || die "$data/fleet.toml has no name"
   robots=$(fleet_robots "$data/fleet.toml")
@@ -114,11 +133,15 @@ services:
   server:
     <<: *runtime
     command: >
-      af-server serve --config configs/server.toml --listen tcp/0.0.0.0:7447 --store /var/lib/af/server.sqlite
-      --fleet $fleet --api 0.0.0.0:8080 --fleet-file /data/fleet.toml --api-token-file /run/secrets/af_api_token
+      af-server serve --config configs/server.toml --listen tls/0.0.0.0:7447 --tls-dir /certs
+      --store /var/lib/af/server.sqlite --fleet $fleet --api 0.0.0.0:8080 --fleet-file /data/fleet.toml
+      --api-token-file /run/secrets/af_api_token
     volumes:
       - "$data:/data:ro"
       - server-store:/var/lib/af
+      - "$certs/ca.crt:/certs/ca.crt:ro"
+      - "$certs/server.crt:/certs/server.crt:ro"
+      - "$certs/server.key:/certs/server.key:ro"
     secrets: [af_api_token]
     # The API and viewer on this machine's loopback only; agents reach zenoh on the private network.
     ports: ["127.0.0.1:\${API_PORT:-8080}:8080"]
@@ -144,11 +167,14 @@ EOF
     # carries on after its last keyframe (in a new epoch) instead of replaying from the start.
     command: >
       af-agent run --dataset /data/$folder --config configs/agent.toml --robot $id --fleet $fleet
-      --connect tcp/server:7447 --outbox /var/lib/af-agent/outbox.sqlite --out /var/lib/af-agent/odom.txt
-      --speed \${SPEED:-1} --drain-timeout 120 --resume
+      --connect tls/server:7447 --tls-dir /certs --outbox /var/lib/af-agent/outbox.sqlite
+      --out /var/lib/af-agent/odom.txt --speed \${SPEED:-1} --drain-timeout 120 --resume
     volumes:
       - "$data:/data:ro"
       - outbox-$id:/var/lib/af-agent
+      - "$certs/ca.crt:/certs/ca.crt:ro"
+      - "$certs/robot-$id.crt:/certs/robot-$id.crt:ro"
+      - "$certs/robot-$id.key:/certs/robot-$id.key:ro"
     depends_on:
       server: { condition: service_healthy }
     # A replay ends (exit 0) when its recording does; a crash is restarted, a few times at most.

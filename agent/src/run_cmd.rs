@@ -9,7 +9,7 @@ use af_agent::fusion::hello_from_calibration;
 use af_agent::fusion::peers::PeerBox;
 use af_agent::fusion::replay::{MaskMode, ReplayError, ReplayHooks, ReplayOptions, replay_dataset};
 use af_agent::link::Link;
-use af_agent::link::stream::load_agent_config;
+use af_agent::link::stream::{LinkOverrides, load_agent_config};
 use af_common::dataset::{FrameRange, TumOptions};
 use af_common::protocol::{Keyframe, KeyframeId, Pose};
 use af_common::tum;
@@ -40,9 +40,16 @@ pub struct RunArgs {
     /// Fleet name (overrides the configuration).
     #[arg(long)]
     fleet: Option<String>,
-    /// Server endpoint(s), e.g. tcp/127.0.0.1:7447 (override the configuration).
+    /// Server endpoint(s), e.g. tls/127.0.0.1:7447 (override the configuration).
     #[arg(long)]
     connect: Vec<String>,
+    /// Folder made by `af-server fleet certs`: its ca.crt and this robot's robot-<id>.crt and .key
+    /// (override the configured `[zenoh.tls]` files).
+    #[arg(long)]
+    tls_dir: Option<PathBuf>,
+    /// Allow plain tcp/ endpoints (no encryption, no identity, no access control): `zenoh.insecure`.
+    #[arg(long)]
+    insecure: bool,
     /// Outbox file (overrides the configuration).
     #[arg(long)]
     outbox: Option<PathBuf>,
@@ -196,8 +203,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let mut dataset = open_dataset("af-agent run", &args.dataset, &opts.open_options())?;
     let cal = dataset.calibration().clone();
     let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
-    let config =
-        load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &args.connect, args.outbox.as_deref())?;
+    let overrides = LinkOverrides { connect: &args.connect, tls_dir: args.tls_dir.as_deref(), insecure: args.insecure };
+    let config = load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &overrides, args.outbox.as_deref())?;
     let link =
         Link::start(config, hello_from_calibration(&cal, "dataset replay")).context("starting the fleet link")?;
     let mut epoch_offset = 0;

@@ -2,6 +2,7 @@
 //! evaluation; the binary `af-server` and the integration tests build on it.
 
 pub mod api;
+pub mod certs;
 pub mod eval;
 pub mod ingest;
 pub mod mapping;

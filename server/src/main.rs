@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod fleet_cli;
 mod graph_cli;
 mod map_bench_cmd;
 mod map_cli;
@@ -30,6 +31,11 @@ enum Command {
         #[command(subcommand)]
         command: vocab_cli::VocabCommand,
     },
+    /// Fleet administration: the certificates of the link's mutual TLS.
+    Fleet {
+        #[command(subcommand)]
+        command: fleet_cli::FleetCommand,
+    },
     /// Run the server's mapping offline on keyframe logs and write trajectories, loops and the map.
     Map(map_cli::MapArgs),
     /// Run the server until interrupted: fleet link (ingest, store), mapping, HTTP API and viewer.
@@ -47,6 +53,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Graph { command } => graph_cli::run(command),
         Command::Vocab { command } => vocab_cli::run(command),
+        Command::Fleet { command } => fleet_cli::run(command),
         Command::Map(args) => map_cli::run(&args),
         Command::Serve(args) => af_server::ingest::serve::run(&args),
         Command::Report(args) => report_cmd::run(&args),

@@ -5,6 +5,8 @@
 //!   session, SQLite store with an fsync per commit) in this process, all on this machine's cores.
 //!   Baseline in the same run: the store alone, fed the same messages without zenoh or outboxes, so the
 //!   ratio shows what the link costs on top of validation and storage.
+//! - the same end to end twice, over plain TCP (`insecure`) and over mutual TLS with the access control
+//!   (the shipped default), each with a fresh store, and the time for all agents' sessions to connect.
 //!
 //! Options (environment): AF_BENCH_AGENTS (20), AF_BENCH_KEYFRAMES per agent (150), AF_BENCH_FEATURES (1000).
 
@@ -13,9 +15,9 @@ use std::time::{Duration, Instant};
 use af_agent::link::synthetic::World;
 use af_agent::link::{AgentConfig, Link};
 use af_common::protocol::{self, Envelope, Keyframe, Limits, Payload};
-use af_server::ingest::{Server, ServerConfig};
+use af_server::ingest::Server;
 use af_server::store::{NewKeyframe, Store};
-use af_tests::fleet_link::{TempDir, endpoint, free_port, repo_root};
+use af_tests::fleet_link::{FleetPki, TempDir, free_port, plain_endpoint};
 
 fn env_or(name: &str, default: usize) -> usize {
     std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
@@ -90,34 +92,59 @@ fn main() {
     let baseline = total as f64 / t.elapsed().as_secs_f64();
     println!("store alone: {total} keyframes at {baseline:.0} keyframes/s");
 
-    // --- End to end: 20 agents -> zenoh -> server -> store -> acks -> outboxes drained ---
+    let names_ref: Vec<&str> = names.iter().map(String::as_str).collect();
+    let pki = FleetPki::make(&dir.join("pki"), "bench", &names_ref);
+    let mut rates = Vec::new();
+    for tls in [false, true] {
+        let store = dir.join(if tls { "server-tls.sqlite" } else { "server-tcp.sqlite" });
+        let rate = end_to_end(&pki, &names, &streams, &world, features, &store, tls);
+        rates.push(rate);
+        println!("  end to end / store alone = {:.3}", rate / baseline);
+    }
+    println!("TLS / plain TCP = {:.3}", rates[1] / rates[0]);
+}
+
+/// 20 agents -> zenoh -> server -> store -> acks -> outboxes drained; returns keyframes per second.
+fn end_to_end(
+    pki: &FleetPki,
+    names: &[String],
+    streams: &[Vec<Keyframe>],
+    world: &World,
+    features: usize,
+    store: &std::path::Path,
+    tls: bool,
+) -> f64 {
     let port = free_port();
-    let mut sc: ServerConfig = af_common::config::load(repo_root().join("configs/server.toml")).unwrap();
-    sc.fleet = "bench".into();
-    sc.zenoh.listen = vec![endpoint(port)];
-    sc.store.path = dir.join("server.sqlite");
+    let dir = store.parent().unwrap_or(std::path::Path::new(".")).to_path_buf();
+    let mut sc = pki.server_config(port, store);
+    if !tls {
+        sc.zenoh.listen = vec![plain_endpoint(port)];
+        sc.zenoh.insecure = true;
+    }
     let server = Server::start(&sc).unwrap();
-    let base: AgentConfig = af_common::config::load(repo_root().join("configs/agent.toml")).unwrap();
+    let tag = if tls { "tls" } else { "tcp" };
+    let t_connect = Instant::now();
     let links: Vec<Link> = names
         .iter()
         .map(|n| {
-            let mut c = base.clone();
-            c.fleet = "bench".into();
-            c.robot = n.clone();
-            c.zenoh.connect = vec![endpoint(port)];
-            c.outbox.path = dir.join(&format!("outbox-{n}.sqlite"));
+            let mut c: AgentConfig = pki.agent_config(n, port, &dir.join(format!("outbox-{tag}-{n}.sqlite")));
+            if !tls {
+                c.zenoh.connect = vec![plain_endpoint(port)];
+                c.zenoh.insecure = true;
+            }
             Link::start(c, world.robot(n, features).hello()).unwrap()
         })
         .collect();
     // Let every session connect first: the figure is sustained ingest, not connection set-up.
-    let t0 = Instant::now();
-    while !links.iter().all(|l| l.status().connected) && t0.elapsed() < Duration::from_secs(20) {
+    while !links.iter().all(|l| l.status().connected) && t_connect.elapsed() < Duration::from_secs(20) {
         std::thread::sleep(Duration::from_millis(20));
     }
+    let connect_s = t_connect.elapsed().as_secs_f64();
+    assert!(links.iter().all(|l| l.status().connected), "{tag}: not every agent connected within 20 s");
     let t = Instant::now();
     // Each agent queues its keyframes from its own thread, as fast as its outbox takes them.
     std::thread::scope(|scope| {
-        for (link, stream) in links.iter().zip(&streams) {
+        for (link, stream) in links.iter().zip(streams) {
             scope.spawn(move || {
                 for (seq, kf) in stream.iter().enumerate() {
                     link.send_keyframe(0, seq as u64, kf).unwrap();
@@ -130,19 +157,24 @@ fn main() {
         assert!(l.wait_drained(Duration::from_secs(300)), "{} did not drain: {:?}", l.robot(), l.status());
     }
     let elapsed = t.elapsed().as_secs_f64();
+    let total: u64 = streams.iter().map(|s| s.len() as u64).sum();
     let rate = total as f64 / elapsed;
     let stats = server.stats();
     let stored: u64 = names.iter().map(|n| stats.get(n, "stored").messages).sum();
     let dups: u64 = names.iter().map(|n| stats.get(n, "duplicate").messages).sum();
     let sent: u64 = links.iter().map(|l| l.status().sent).sum();
     assert_eq!(stored, total, "every keyframe stored once");
+    let agents = names.len();
+    let per_agent = streams.first().map_or(0, |s| s.len());
     println!(
-        "end to end, {agents} agents x {per_agent} keyframes of {features} features: {total} keyframes in {elapsed:.2} s \
-         = {rate:.0} keyframes/s (target >= 200); queued in {queued:.2} s; {sent} sent, {dups} duplicates"
+        "end to end over {}, {agents} agents x {per_agent} keyframes of {features} features: {total} keyframes in \
+         {elapsed:.2} s = {rate:.0} keyframes/s (target >= 200); {agents} sessions connected in {connect_s:.2} s; \
+         queued in {queued:.2} s; {sent} sent, {dups} duplicates",
+        if tls { "mutual TLS + access control" } else { "plain TCP (insecure)" }
     );
-    println!("  end to end / store alone = {:.3}", rate / baseline);
     for l in links {
         l.close();
     }
     server.shutdown().unwrap();
+    rate
 }

@@ -1,5 +1,8 @@
-//! Helpers for the fleet-link tests: loopback ports, scratch folders, server and agent processes, and a
-//! TCP proxy that can cut a link.
+//! Helpers for the fleet-link tests: loopback ports, scratch folders, the fleet's roster and
+//! certificates, server and agent processes, and a TCP proxy that can cut a link.
+//!
+//! Every link runs as shipped: mutual TLS with certificates of a fleet CA made in the test's scratch
+//! folder, and the server's access control generated from the roster.
 
 use std::io::{BufRead, BufReader};
 use std::net::{Shutdown, TcpListener, TcpStream};
@@ -10,6 +13,8 @@ use std::sync::mpsc::{Receiver, channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+use af_common::link::TlsFiles;
 
 /// The repository root (for `configs/`).
 pub fn repo_root() -> PathBuf {
@@ -22,9 +27,85 @@ pub fn free_port() -> u16 {
     l.local_addr().expect("local address").port()
 }
 
-/// The zenoh endpoint of a loopback port.
+/// The zenoh endpoint (TLS) of a loopback port.
 pub fn endpoint(port: u16) -> String {
+    format!("tls/127.0.0.1:{port}")
+}
+
+/// The plain-TCP endpoint of a loopback port (only accepted with `insecure = true`).
+pub fn plain_endpoint(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
+}
+
+/// A fleet's roster (`fleet.toml`) and its certificates, made in a folder by the code of
+/// `af-server fleet certs`.
+#[derive(Debug, Clone)]
+pub struct FleetPki {
+    pub fleet: String,
+    /// The certificate folder (`ca.crt`, `server.crt`, `robot-<id>.crt`, keys).
+    pub dir: PathBuf,
+    /// The roster.
+    pub fleet_file: PathBuf,
+}
+
+impl FleetPki {
+    /// Writes `root/fleet.toml` naming `robots` and makes their certificates in `root/certs`.
+    pub fn make(root: &Path, fleet: &str, robots: &[&str]) -> FleetPki {
+        let mut toml = format!("name = \"{fleet}\"\n");
+        for r in robots {
+            toml.push_str(&format!("\n[[robot]]\nid = \"{r}\"\ntype = \"test\"\nfootprint = {{ size = [0.5, 0.5, 0.5] }}\n"));
+        }
+        std::fs::create_dir_all(root).expect("create the fleet folder");
+        let fleet_file = root.join("fleet.toml");
+        std::fs::write(&fleet_file, toml).expect("write fleet.toml");
+        let config: af_common::config::FleetConfig = af_common::config::load(&fleet_file).expect("roster loads");
+        let dir = root.join("certs");
+        af_server::certs::make_fleet_certs(&config, &dir, &af_server::certs::CertOptions::default())
+            .expect("make the fleet certificates");
+        FleetPki { fleet: fleet.to_string(), dir, fleet_file }
+    }
+
+    /// Certificates in `dir` for the roster `fleet_file` (a scenario's own fleet.toml).
+    pub fn for_fleet_file(fleet_file: &Path, dir: &Path) -> FleetPki {
+        let config: af_common::config::FleetConfig = af_common::config::load(fleet_file).expect("roster loads");
+        af_server::certs::make_fleet_certs(&config, dir, &af_server::certs::CertOptions::default())
+            .expect("make the fleet certificates");
+        FleetPki { fleet: config.name, dir: dir.to_path_buf(), fleet_file: fleet_file.to_path_buf() }
+    }
+
+    pub fn server_tls(&self) -> TlsFiles {
+        TlsFiles::for_server(&self.dir)
+    }
+
+    pub fn robot_tls(&self, robot: &str) -> TlsFiles {
+        TlsFiles::for_robot(&self.dir, robot)
+    }
+
+    /// A server configuration from configs/server.toml for this fleet, listening on `port` with its TLS
+    /// files and roster, its store at `store`.
+    pub fn server_config(&self, port: u16, store: &Path) -> af_server::ingest::ServerConfig {
+        let mut c: af_server::ingest::ServerConfig =
+            af_common::config::load(repo_root().join("configs/server.toml")).expect("configs/server.toml");
+        c.fleet = self.fleet.clone();
+        c.zenoh.listen = vec![endpoint(port)];
+        c.zenoh.tls = self.server_tls();
+        c.api.fleet = Some(self.fleet_file.clone());
+        c.store.path = store.to_path_buf();
+        c
+    }
+
+    /// An agent configuration from configs/agent.toml for robot `robot` of this fleet, connecting to
+    /// `port` with its certificate, its outbox at `outbox`.
+    pub fn agent_config(&self, robot: &str, port: u16, outbox: &Path) -> af_agent::link::AgentConfig {
+        let mut c: af_agent::link::AgentConfig =
+            af_common::config::load(repo_root().join("configs/agent.toml")).expect("configs/agent.toml");
+        c.fleet = self.fleet.clone();
+        c.robot = robot.to_string();
+        c.zenoh.connect = vec![endpoint(port)];
+        c.zenoh.tls = self.robot_tls(robot);
+        c.outbox.path = outbox.to_path_buf();
+        c
+    }
 }
 
 /// A scratch folder removed on drop.
@@ -166,15 +247,19 @@ impl Drop for Proc {
     }
 }
 
-/// Starts the fleet-link server (`af-fleet-node serve`) on `port` with its store at `store`, and waits
-/// until it serves.
-pub fn start_server(exe: &Path, fleet: &str, port: u16, store: &Path) -> Proc {
+/// Starts the fleet-link server (`af-fleet-node serve`) of `pki`'s fleet on `port` with its store at
+/// `store`, its certificate and roster, and waits until it serves.
+pub fn start_server(exe: &Path, pki: &FleetPki, port: u16, store: &Path) -> Proc {
     let args = vec![
         "serve".into(),
         "--config".into(),
         repo_root().join("configs/server.toml").display().to_string(),
         "--fleet".into(),
-        fleet.into(),
+        pki.fleet.clone(),
+        "--fleet-file".into(),
+        pki.fleet_file.display().to_string(),
+        "--tls-dir".into(),
+        pki.dir.display().to_string(),
         "--listen".into(),
         endpoint(port),
         "--store".into(),
@@ -195,7 +280,7 @@ pub fn start_server(exe: &Path, fleet: &str, port: u16, store: &Path) -> Proc {
 /// Options of a streaming agent process.
 pub struct AgentRun<'a> {
     pub robot: &'a str,
-    pub fleet: &'a str,
+    pub pki: &'a FleetPki,
     pub port: u16,
     pub outbox: &'a Path,
     pub keyframes: u64,
@@ -214,7 +299,9 @@ pub fn start_agent(exe: &Path, run: &AgentRun<'_>) -> Proc {
         "--robot".into(),
         run.robot.into(),
         "--fleet".into(),
-        run.fleet.into(),
+        run.pki.fleet.clone(),
+        "--tls-dir".into(),
+        run.pki.dir.display().to_string(),
         "--connect".into(),
         endpoint(run.port),
         "--outbox".into(),

@@ -8,18 +8,14 @@ use std::time::Duration;
 use af_agent::link::synthetic::World;
 use af_agent::link::{AgentConfig, Link};
 use af_common::protocol::{Correction, EpochCorrection};
-use af_server::ingest::{Server, ServerConfig};
-use af_tests::fleet_link::{TempDir, endpoint, free_port, poll, repo_root};
+use af_server::ingest::Server;
+use af_tests::fleet_link::{FleetPki, TempDir, free_port, poll};
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 
 const FLEET: &str = "back";
 
-fn agent(dir: &TempDir, port: u16, robot: &str, world: &World) -> Link {
-    let mut c: AgentConfig = af_common::config::load(repo_root().join("configs/agent.toml")).unwrap();
-    c.fleet = FLEET.into();
-    c.robot = robot.into();
-    c.zenoh.connect = vec![endpoint(port)];
-    c.outbox.path = dir.join(&format!("outbox-{robot}.sqlite"));
+fn agent(dir: &TempDir, pki: &FleetPki, port: u16, robot: &str, world: &World) -> Link {
+    let c: AgentConfig = pki.agent_config(robot, port, &dir.join(&format!("outbox-{robot}.sqlite")));
     Link::start(c, world.robot(robot, 100).hello()).unwrap()
 }
 
@@ -27,15 +23,13 @@ fn agent(dir: &TempDir, port: u16, robot: &str, world: &World) -> Link {
 fn corrections_and_fleet_state_reach_the_agents() {
     let dir = TempDir::new("corrections");
     let port = free_port();
-    let mut sc: ServerConfig = af_common::config::load(repo_root().join("configs/server.toml")).unwrap();
-    sc.fleet = FLEET.into();
-    sc.zenoh.listen = vec![endpoint(port)];
-    sc.store.path = dir.join("store.sqlite");
+    let pki = FleetPki::make(dir.path(), FLEET, &["echo", "foxtrot"]);
+    let mut sc = pki.server_config(port, &dir.join("store.sqlite"));
     sc.ingest.republish_interval_ms = 300;
     let server = Server::start(&sc).unwrap();
     let world = World::new(5);
 
-    let a = agent(&dir, port, "echo", &world);
+    let a = agent(&dir, &pki, port, "echo", &world);
     assert!(poll(Duration::from_secs(10), || a.status().connected.then_some(())).is_some());
     let mut ra = world.robot("echo", 100);
     // Poses: the newest frame wins even when an older one arrives later.
@@ -70,7 +64,7 @@ fn corrections_and_fleet_state_reach_the_agents() {
     let got = poll(Duration::from_secs(10), || a.correction().filter(|c| *c == c_echo));
     assert!(got.is_some(), "echo did not get its correction: {:?}", a.correction());
 
-    let b = agent(&dir, port, "foxtrot", &world);
+    let b = agent(&dir, &pki, port, "foxtrot", &world);
     let got = poll(Duration::from_secs(10), || b.correction());
     assert_eq!(got, Some(c_fox), "foxtrot gets its correction from the republication");
     assert_eq!(a.correction(), Some(c_echo.clone()), "and echo never gets foxtrot's");

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use af_server::store::Store;
-use af_tests::fleet_link::{AgentRun, Proxy, TempDir, free_port, poll, start_agent, start_server};
+use af_tests::fleet_link::{AgentRun, FleetPki, Proxy, TempDir, free_port, poll, start_agent, start_server};
 
 const EXE: &str = env!("CARGO_BIN_EXE_af-fleet-node");
 const KEYFRAMES: u64 = 300;
@@ -17,7 +17,8 @@ fn link_cut_for_10_s_then_the_outbox_drains() {
     let dir = TempDir::new("cut");
     let port = free_port();
     let store = dir.join("store.sqlite");
-    let server = start_server(Path::new(EXE), "cut", port, &store);
+    let pki = FleetPki::make(dir.path(), "cut", &["mike", "november"]);
+    let server = start_server(Path::new(EXE), &pki, port, &store);
     let proxy = Proxy::start(port);
     let count = |robot: &str| Store::open_read_only(&store).and_then(|s| s.keyframe_count(Some(robot))).unwrap_or(0);
     let connected = |robot: &str| {
@@ -33,7 +34,7 @@ fn link_cut_for_10_s_then_the_outbox_drains() {
             Path::new(EXE),
             &AgentRun {
                 robot,
-                fleet: "cut",
+                pki: &pki,
                 port,
                 outbox,
                 keyframes: KEYFRAMES,

@@ -1,6 +1,10 @@
 //! Bad messages on the fleet link — malformed, truncated, oversized, wrong version, wrong robot, wrong
 //! kind, bad keys, out-of-sequence and conflicting resends — are rejected and counted by reason, while
 //! the server keeps storing a well-behaved agent's stream and the bad robot's valid keyframes.
+//!
+//! These are the checks behind the access control: the raw client holds the server's certificate, the
+//! one identity the router lets publish anywhere under the fleet prefix, so that every message reaches
+//! the ingest code as it would from a peer the access control trusts.
 
 use std::time::Duration;
 
@@ -8,19 +12,17 @@ use af_agent::link::synthetic::World;
 use af_agent::link::{AgentConfig, Link};
 use af_common::keyexpr::{Channel, robot_key};
 use af_common::link::{ZenohConfig, ZenohMode};
+use af_tests::fleet_link::FleetPki;
 use af_common::protocol::{self, Envelope, Limits, Payload, Pose};
 use af_server::ingest::{Server, ServerConfig, stats, zenoh_config};
 use af_server::store::Store;
-use af_tests::fleet_link::{TempDir, endpoint, free_port, poll, repo_root};
+use af_tests::fleet_link::{TempDir, endpoint, free_port, poll};
 use zenoh::Wait;
 
 const FLEET: &str = "reject";
 
-fn server_config(dir: &TempDir, port: u16) -> ServerConfig {
-    let mut c: ServerConfig = af_common::config::load(repo_root().join("configs/server.toml")).unwrap();
-    c.fleet = FLEET.into();
-    c.zenoh.listen = vec![endpoint(port)];
-    c.store.path = dir.join("store.sqlite");
+fn server_config(dir: &TempDir, pki: &FleetPki, port: u16) -> ServerConfig {
+    let mut c = pki.server_config(port, &dir.join("store.sqlite"));
     // Small enough that a 2000-feature keyframe (78 kB) is oversized.
     c.limits.max_message_bytes = 64 * 1024;
     c
@@ -34,23 +36,20 @@ fn encode(robot: &str, epoch: u32, seq: u64, payload: Payload) -> Vec<u8> {
 fn bad_messages_are_rejected_and_counted_while_the_server_serves_the_others() {
     let dir = TempDir::new("reject");
     let port = free_port();
-    let server = Server::start(&server_config(&dir, port)).unwrap();
+    let pki = FleetPki::make(dir.path(), FLEET, &["good", "bad", "poser"]);
+    let server = Server::start(&server_config(&dir, &pki, port)).unwrap();
 
     // A well-behaved agent streams throughout.
     let world = World::new(3);
     let mut good = world.robot("good", 400);
-    let mut agent_config: AgentConfig = af_common::config::load(repo_root().join("configs/agent.toml")).unwrap();
-    agent_config.fleet = FLEET.into();
-    agent_config.robot = "good".into();
-    agent_config.zenoh.connect = vec![endpoint(port)];
-    agent_config.outbox.path = dir.join("outbox-good.sqlite");
+    let agent_config: AgentConfig = pki.agent_config("good", port, &dir.join("outbox-good.sqlite"));
     let link = Link::start(agent_config, good.hello()).unwrap();
     for seq in 0..20 {
         link.send_keyframe(0, seq, &good.keyframe(seq).keyframe).unwrap();
     }
 
     // A raw zenoh client sends what a broken or hostile agent could.
-    let raw_cfg = ZenohConfig { connect: vec![endpoint(port)], ..Default::default() };
+    let raw_cfg = ZenohConfig { connect: vec![endpoint(port)], tls: pki.server_tls(), ..Default::default() };
     let raw = zenoh::open(zenoh_config(&raw_cfg, ZenohMode::Client).unwrap()).wait().unwrap();
     assert!(poll(Duration::from_secs(10), || raw.info().routers_zid().wait().next().map(|_| ())).is_some());
     let key = robot_key(FLEET, "bad", Channel::Keyframe).unwrap();

@@ -7,7 +7,7 @@ use std::time::Duration;
 
 use af_server::ingest::stats;
 use af_server::store::Store;
-use af_tests::fleet_link::{AgentRun, Proc, TempDir, free_port, poll, start_agent, start_server};
+use af_tests::fleet_link::{AgentRun, FleetPki, Proc, TempDir, free_port, poll, start_agent, start_server};
 
 const EXE: &str = env!("CARGO_BIN_EXE_af-fleet-node");
 const KEYFRAMES: u64 = 500;
@@ -16,13 +16,13 @@ fn count(store: &Path, robot: &str) -> u64 {
     Store::open_read_only(store).and_then(|s| s.keyframe_count(Some(robot))).unwrap_or(0)
 }
 
-fn agent(dir: &TempDir, robot: &str, port: u16) -> Proc {
+fn agent(dir: &TempDir, pki: &FleetPki, robot: &str, port: u16) -> Proc {
     let outbox = dir.join(&format!("outbox-{robot}.sqlite"));
     start_agent(
         Path::new(EXE),
         &AgentRun {
             robot,
-            fleet: "restarts",
+            pki,
             port,
             outbox: &outbox,
             keyframes: KEYFRAMES,
@@ -38,9 +38,10 @@ fn server_and_agent_killed_mid_stream_lose_and_duplicate_nothing() {
     let dir = TempDir::new("restarts");
     let port = free_port();
     let store = dir.join("store.sqlite");
-    let server = start_server(Path::new(EXE), "restarts", port, &store);
-    let mut a = agent(&dir, "kilo", port);
-    let b = agent(&dir, "lima", port);
+    let pki = FleetPki::make(dir.path(), "restarts", &["kilo", "lima"]);
+    let server = start_server(Path::new(EXE), &pki, port, &store);
+    let mut a = agent(&dir, &pki, "kilo", port);
+    let b = agent(&dir, &pki, "lima", port);
 
     // Kill the server while both stream (about a fifth in), keep it down for a while, restart it on the
     // same port and store.
@@ -48,7 +49,7 @@ fn server_and_agent_killed_mid_stream_lose_and_duplicate_nothing() {
     server.kill();
     let at_kill = (count(&store, "kilo"), count(&store, "lima"));
     std::thread::sleep(Duration::from_millis(1500));
-    let server = start_server(Path::new(EXE), "restarts", port, &store);
+    let server = start_server(Path::new(EXE), &pki, port, &store);
     let after_restart = (count(&store, "kilo"), count(&store, "lima"));
     // Nothing committed before the kill is lost. (Agents resend as soon as the link is back, so the
     // restarted server may already have stored more by the time it says it is ready.)
@@ -62,7 +63,7 @@ fn server_and_agent_killed_mid_stream_lose_and_duplicate_nothing() {
     // acknowledged and carries on after the last keyframe it had queued.
     assert!(poll(Duration::from_secs(30), || (count(&store, "lima") >= at_kill.1 + 50).then_some(())).is_some());
     b.kill();
-    let mut b = agent(&dir, "lima", port);
+    let mut b = agent(&dir, &pki, "lima", port);
 
     for p in [&mut a, &mut b] {
         let status = p.wait(Duration::from_secs(90));

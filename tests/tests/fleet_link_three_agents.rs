@@ -9,7 +9,7 @@ use af_agent::link::synthetic::World;
 use af_common::protocol::{self, Envelope, Limits, Payload};
 use af_server::ingest::stats;
 use af_server::store::Store;
-use af_tests::fleet_link::{AgentRun, TempDir, free_port, poll, start_agent, start_server};
+use af_tests::fleet_link::{AgentRun, FleetPki, TempDir, free_port, poll, start_agent, start_server};
 
 const EXE: &str = env!("CARGO_BIN_EXE_af-fleet-node");
 const ROBOTS: [&str; 3] = ["alpha", "bravo", "charlie"];
@@ -21,7 +21,8 @@ fn three_agents_stream_500_keyframes_each_exactly_once_in_order() {
     let dir = TempDir::new("three-agents");
     let port = free_port();
     let store_path = dir.join("store.sqlite");
-    let server = start_server(Path::new(EXE), "three", port, &store_path);
+    let pki = FleetPki::make(dir.path(), "three", &ROBOTS);
+    let server = start_server(Path::new(EXE), &pki, port, &store_path);
 
     let mut agents: Vec<_> = ROBOTS
         .iter()
@@ -31,7 +32,7 @@ fn three_agents_stream_500_keyframes_each_exactly_once_in_order() {
                 Path::new(EXE),
                 &AgentRun {
                     robot: r,
-                    fleet: "three",
+                    pki: &pki,
                     port,
                     outbox: &outbox,
                     keyframes: KEYFRAMES,

@@ -34,6 +34,13 @@ fn default_scenario_replays_through_separate_processes() {
     let (zport, aport) = (free_port(), free_port());
     let api = format!("127.0.0.1:{aport}");
     let zenoh = endpoint(zport);
+    // The link runs as shipped, over mutual TLS: the certificates made by the command a user runs.
+    let certs = dir.join("certs");
+    let made = Command::new(bin("af-server"))
+        .args(["fleet", "certs", "--fleet-file", &s(&data.join("fleet.toml")), "--out", &s(&certs)])
+        .output()
+        .expect("af-server fleet certs");
+    assert!(made.status.success(), "af-server fleet certs failed: {}", String::from_utf8_lossy(&made.stderr));
     let server_args: Vec<String> = [
         "serve",
         "--config",
@@ -48,6 +55,8 @@ fn default_scenario_replays_through_separate_processes() {
         &api,
         "--fleet-file",
         &s(&data.join("fleet.toml")),
+        "--tls-dir",
+        &s(&certs),
     ]
     .iter()
     .map(|a| a.to_string())
@@ -71,6 +80,8 @@ fn default_scenario_replays_through_separate_processes() {
                 "demo",
                 "--connect",
                 &zenoh,
+                "--tls-dir",
+                &s(&certs),
                 "--outbox",
                 &s(&dir.join(&format!("outbox-{r}.sqlite"))),
                 "--speed",

@@ -135,7 +135,9 @@ pub struct Link {
 impl Link {
     /// Opens the outbox and starts the link thread, which connects in the background. `hello` is the
     /// robot's announcement; its `oldest_unacked` is filled in at each sending.
-    pub fn start(config: AgentConfig, hello: Hello) -> Result<Link, LinkError> {
+    pub fn start(mut config: AgentConfig, hello: Hello) -> Result<Link, LinkError> {
+        // One agent configuration serves every robot: `{robot}` in the certificate paths names its own.
+        config.zenoh.tls = config.zenoh.tls.with_robot(&config.robot);
         let outbox = Outbox::open(config.outbox_path(), &config.fleet, &config.robot, config.outbox.synchronous)?;
         // Checked now rather than at the first (re)connection.
         Envelope { robot: config.robot.clone(), epoch: 0, seq: 0, payload: Payload::Hello(hello.clone()) }

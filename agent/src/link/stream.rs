@@ -26,9 +26,16 @@ pub struct StreamArgs {
     /// Fleet name instead of the configured one.
     #[arg(long)]
     pub fleet: Option<String>,
-    /// Server endpoint instead of the configured ones (repeatable), e.g. tcp/127.0.0.1:7447.
+    /// Server endpoint instead of the configured ones (repeatable), e.g. tls/127.0.0.1:7447.
     #[arg(long)]
     pub connect: Vec<String>,
+    /// Folder made by `af-server fleet certs`: its ca.crt and this robot's robot-<id>.crt and .key
+    /// instead of the configured `[zenoh.tls]` files.
+    #[arg(long)]
+    pub tls_dir: Option<PathBuf>,
+    /// Allow plain tcp/ endpoints (no encryption, no identity, no access control): `zenoh.insecure`.
+    #[arg(long)]
+    pub insecure: bool,
     /// Outbox file instead of the configured one.
     #[arg(long)]
     pub outbox: Option<PathBuf>,
@@ -66,18 +73,26 @@ impl StreamArgs {
             &self.config,
             self.robot.as_deref(),
             self.fleet.as_deref(),
-            &self.connect,
+            &LinkOverrides { connect: &self.connect, tls_dir: self.tls_dir.as_deref(), insecure: self.insecure },
             self.outbox.as_deref(),
         )
     }
 }
 
-/// The agent configuration file with command-line overrides applied and checked.
+/// Command-line overrides of the `[zenoh]` table.
+pub struct LinkOverrides<'a> {
+    pub connect: &'a [String],
+    pub tls_dir: Option<&'a std::path::Path>,
+    pub insecure: bool,
+}
+
+/// The agent configuration file with command-line overrides applied and checked; prints the insecure
+/// warning when the link would run without TLS.
 pub fn load_agent_config(
     path: &std::path::Path,
     robot: Option<&str>,
     fleet: Option<&str>,
-    connect: &[String],
+    link: &LinkOverrides<'_>,
     outbox: Option<&std::path::Path>,
 ) -> anyhow::Result<AgentConfig> {
     let mut config: AgentConfig = af_common::config::load(path)?;
@@ -87,14 +102,23 @@ pub fn load_agent_config(
     if let Some(f) = fleet {
         config.fleet = f.to_string();
     }
-    if !connect.is_empty() {
-        config.zenoh.connect = connect.to_vec();
+    if !link.connect.is_empty() {
+        config.zenoh.connect = link.connect.to_vec();
+    }
+    if let Some(d) = link.tls_dir {
+        config.zenoh.tls = af_common::link::TlsFiles::for_robot(d, &config.robot);
+    }
+    if link.insecure {
+        config.zenoh.insecure = true;
     }
     if let Some(o) = outbox {
         config.outbox.path = o.to_path_buf();
     }
     af_common::config::Validate::validate(&config)
         .map_err(|(key, reason)| anyhow::anyhow!("{}: {key}: {reason}", path.display()))?;
+    if let Some(w) = config.zenoh.insecure_warning() {
+        eprintln!("af-agent {}: {w}", config.robot);
+    }
     Ok(config)
 }
 

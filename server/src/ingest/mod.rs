@@ -34,7 +34,9 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use af_common::keyexpr::{Channel, Key, robot_key, subscription};
-use af_common::link::{ZenohConfig, ZenohMode};
+use af_common::config::FleetConfig;
+use af_common::dataset::FLEET_FILE;
+use af_common::link::{AccessControlError, ZenohConfig, ZenohMode, access_control};
 use af_common::protocol::{self, Correction, Envelope, Limits, Payload, WireError};
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
@@ -77,6 +79,10 @@ pub enum IngestError {
     KeyExpr(#[from] af_common::keyexpr::KeyExprError),
     #[error("message: {0}")]
     Wire(#[from] WireError),
+    #[error("fleet roster: {0}")]
+    Roster(String),
+    #[error("access control: {0}")]
+    AccessControl(#[from] AccessControlError),
     #[error("{0}")]
     Thread(String),
 }
@@ -95,6 +101,43 @@ pub fn zenoh_config(z: &ZenohConfig, mode: ZenohMode) -> Result<zenoh::Config, I
         config.insert_json5(key, &value).map_err(|e| zerr(format!("setting {key} = {value}: {e}")))?;
     }
     Ok(config)
+}
+
+/// The robots allowed on the link: the roster of the fleet file `[api] fleet` (`serve --fleet-file`),
+/// which must name the fleet the server serves. `None` when no fleet file is configured.
+pub fn roster(config: &ServerConfig) -> Result<Option<Vec<String>>, IngestError> {
+    let Some(path) = &config.api.fleet else { return Ok(None) };
+    let file = if path.is_dir() { path.join(FLEET_FILE) } else { path.clone() };
+    let fleet: FleetConfig = af_common::config::load(&file).map_err(|e| IngestError::Roster(e.to_string()))?;
+    if fleet.name != config.fleet {
+        return Err(IngestError::Roster(format!(
+            "{} is fleet {:?}, the server serves {:?}",
+            file.display(),
+            fleet.name,
+            config.fleet
+        )));
+    }
+    Ok(Some(fleet.robots.into_iter().map(|r| r.id).collect()))
+}
+
+/// The router's zenoh configuration: the `[zenoh]` table, and with TLS the access control built from the
+/// roster, so that each robot's certificate opens only its own keys. TLS without a roster is refused:
+/// the router would otherwise have to either let every certificate of the CA act as any robot or deny
+/// them all.
+pub fn router_config(config: &ServerConfig) -> Result<zenoh::Config, IngestError> {
+    let mut z = zenoh_config(&config.zenoh, ZenohMode::Router)?;
+    if config.zenoh.uses_tls() {
+        let robots = roster(config)?.ok_or_else(|| {
+            IngestError::Roster(
+                "tls/ endpoints need the fleet roster for their access control: set [api] fleet or serve \
+                 --fleet-file"
+                    .into(),
+            )
+        })?;
+        let acl = access_control(&config.fleet, &robots)?;
+        z.insert_json5("access_control", &acl).map_err(|e| zerr(format!("setting access_control: {e}")))?;
+    }
+    Ok(z)
 }
 
 pub(crate) fn now_ms() -> i64 {
@@ -280,7 +323,7 @@ impl Server {
             .query_row("SELECT coalesce(max(id), 0) FROM keyframes", [], |r| r.get(0))
             .map_err(StoreError::from)?;
 
-        let session = zenoh::open(zenoh_config(&config.zenoh, ZenohMode::Router)?).wait().map_err(zerr)?;
+        let session = zenoh::open(router_config(config)?).wait().map_err(zerr)?;
         let shared = Arc::new(Shared {
             fleet: config.fleet.clone(),
             limits: config.limits,

@@ -20,9 +20,16 @@ pub struct ServeArgs {
     /// Server configuration (TOML, see configs/server.toml).
     #[arg(long, default_value = "configs/server.toml")]
     pub config: PathBuf,
-    /// Endpoint to listen on instead of the configured ones (repeatable), e.g. tcp/127.0.0.1:7447.
+    /// Endpoint to listen on instead of the configured ones (repeatable), e.g. tls/127.0.0.1:7447.
     #[arg(long)]
     pub listen: Vec<String>,
+    /// Folder made by `af-server fleet certs`: its ca.crt, server.crt and server.key instead of the
+    /// configured `[zenoh.tls]` files.
+    #[arg(long)]
+    pub tls_dir: Option<PathBuf>,
+    /// Allow plain tcp/ endpoints (no encryption, no identity, no access control): `zenoh.insecure`.
+    #[arg(long)]
+    pub insecure: bool,
     /// SQLite store file instead of the configured one.
     #[arg(long)]
     pub store: Option<PathBuf>,
@@ -58,6 +65,12 @@ impl ServeArgs {
         let mut config: ServerConfig = af_common::config::load(&self.config)?;
         if !self.listen.is_empty() {
             config.zenoh.listen = self.listen.clone();
+        }
+        if let Some(d) = &self.tls_dir {
+            config.zenoh.tls = af_common::link::TlsFiles::for_server(d);
+        }
+        if self.insecure {
+            config.zenoh.insecure = true;
         }
         if let Some(s) = &self.store {
             config.store.path = s.clone();
@@ -95,6 +108,9 @@ pub fn run(args: &ServeArgs) -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .try_init();
     let config = args.load()?;
+    if let Some(w) = config.zenoh.insecure_warning() {
+        eprintln!("af-server: {w}");
+    }
     // Everything slow or fallible comes before the link starts, so that "ready" follows at once and a
     // restarted server does not ingest for long before saying so.
     let mapping = if args.no_mapping {
