@@ -204,7 +204,8 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let cal = dataset.calibration().clone();
     let robot = args.robot.clone().unwrap_or_else(|| cal.robot.id.clone());
     let overrides = LinkOverrides { connect: &args.connect, tls_dir: args.tls_dir.as_deref(), insecure: args.insecure };
-    let config = load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &overrides, args.outbox.as_deref())?;
+    let config =
+        load_agent_config(&args.config, Some(&robot), args.fleet.as_deref(), &overrides, args.outbox.as_deref())?;
     let link =
         Link::start(config, hello_from_calibration(&cal, "dataset replay")).context("starting the fleet link")?;
     let mut epoch_offset = 0;

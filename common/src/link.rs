@@ -129,7 +129,8 @@ impl TlsFiles {
 
     /// The paths with `{robot}` replaced by `robot` (one agent configuration for every robot).
     pub fn with_robot(&self, robot: &str) -> TlsFiles {
-        let sub = |p: &Option<PathBuf>| p.as_ref().map(|p| PathBuf::from(p.to_string_lossy().replace("{robot}", robot)));
+        let sub =
+            |p: &Option<PathBuf>| p.as_ref().map(|p| PathBuf::from(p.to_string_lossy().replace("{robot}", robot)));
         TlsFiles {
             ca_certificate: sub(&self.ca_certificate),
             certificate: sub(&self.certificate),
@@ -163,9 +164,9 @@ fn endpoint_proto(e: &str) -> Option<Proto> {
     } else {
         return None;
     };
-    let ok = addr.rsplit_once(':').is_some_and(|(h, p)| {
-        !h.is_empty() && p.split(['?', '#']).next().is_some_and(|p| p.parse::<u16>().is_ok())
-    });
+    let ok = addr
+        .rsplit_once(':')
+        .is_some_and(|(h, p)| !h.is_empty() && p.split(['?', '#']).next().is_some_and(|p| p.parse::<u16>().is_ok()));
     ok.then_some(proto)
 }
 
@@ -296,9 +297,10 @@ impl ZenohConfig {
             // Key expressions are the link's only addressing; zenoh's timestamps are not used.
             ("timestamping/enabled", "false".into()),
         ];
-        if let (Some(ca), Some(cert), Some(key)) = (&self.tls.ca_certificate, &self.tls.certificate, &self.tls.private_key)
+        if let (Some(ca), Some(cert), Some(key)) =
+            (&self.tls.ca_certificate, &self.tls.certificate, &self.tls.private_key)
         {
-            let path = |p: &Path| json_string(&p.to_string_lossy());
+            let path = |p: &PathBuf| json_string(&p.to_string_lossy());
             // The same identity on both sides of a link: a server listens for robots and may connect to
             // other routers of a mesh; an agent only connects.
             settings.extend([
@@ -341,6 +343,21 @@ fn json_list(items: &[String]) -> String {
     format!("[{}]", quoted.join(","))
 }
 
+/// One allow rule of the access control.
+fn acl_rule(id: &str, messages: &[String], flow: &str, keys: &[String]) -> String {
+    format!(
+        "{{id:{},messages:{},flows:[{}],permission:\"allow\",key_exprs:{}}}",
+        json_string(id),
+        json_list(messages),
+        json_string(flow),
+        json_list(keys)
+    )
+}
+
+fn strings(v: &[&str]) -> Vec<String> {
+    v.iter().map(|s| s.to_string()).collect()
+}
+
 /// zenoh's `access_control` section (JSON5) for the server's router: default deny, one subject per
 /// certificate common name.
 ///
@@ -374,19 +391,8 @@ pub fn access_control(fleet: &str, robots: &[String]) -> Result<String, AccessCo
     let mut rules = Vec::new();
     let mut subjects = Vec::new();
     let mut policies = Vec::new();
-    let rule = |id: &str, messages: &[String], flow: &str, keys: &[String]| {
-        format!(
-            "{{id:{},messages:{},flows:[{}],permission:\"allow\",key_exprs:{}}}",
-            json_string(id),
-            json_list(messages),
-            json_string(flow),
-            json_list(keys)
-        )
-    };
-    let strings = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
-
-    rules.push(rule("server-in", &all, "ingress", std::slice::from_ref(&fleet_prefix)));
-    rules.push(rule("server-out", &all, "egress", std::slice::from_ref(&fleet_prefix)));
+    rules.push(acl_rule("server-in", &all, "ingress", std::slice::from_ref(&fleet_prefix)));
+    rules.push(acl_rule("server-out", &all, "egress", std::slice::from_ref(&fleet_prefix)));
     subjects.push(format!("{{id:\"server\",cert_common_names:[{}]}}", json_string(SERVER_CERT_NAME)));
     policies.push("{rules:[\"server-in\",\"server-out\"],subjects:[\"server\"]}".to_string());
 
@@ -397,8 +403,8 @@ pub fn access_control(fleet: &str, robots: &[String]) -> Result<String, AccessCo
         .map(|c| subscription(fleet, c))
         .collect::<Result<Vec<_>, _>>()?;
     let server_liveliness = vec![subscription(fleet, Channel::Alive)?];
-    rules.push(rule("robots-learn-subscriptions", &strings(&["declare_subscriber"]), "egress", &server_subscriptions));
-    rules.push(rule(
+    rules.push(acl_rule("robots-learn-subscriptions", &strings(&["declare_subscriber"]), "egress", &server_subscriptions));
+    rules.push(acl_rule(
         "robots-learn-liveliness",
         &strings(&["declare_liveliness_subscriber"]),
         "egress",
@@ -417,10 +423,10 @@ pub fn access_control(fleet: &str, robots: &[String]) -> Result<String, AccessCo
         ];
         // Rule ids from the position, not the id, so they are unique whatever the ids look like.
         let r = |what: &str| format!("robot{i}-{what}");
-        rules.push(rule(&r("put"), &strings(&["put"]), "ingress", &own));
-        rules.push(rule(&r("token"), &strings(&["liveliness_token"]), "ingress", &alive));
-        rules.push(rule(&r("subscribe"), &strings(&["declare_subscriber"]), "ingress", &from_server));
-        rules.push(rule(&r("receive"), &strings(&["put"]), "egress", &from_server));
+        rules.push(acl_rule(&r("put"), &strings(&["put"]), "ingress", &own));
+        rules.push(acl_rule(&r("token"), &strings(&["liveliness_token"]), "ingress", &alive));
+        rules.push(acl_rule(&r("subscribe"), &strings(&["declare_subscriber"]), "ingress", &from_server));
+        rules.push(acl_rule(&r("receive"), &strings(&["put"]), "egress", &from_server));
         subjects.push(format!("{{id:{},cert_common_names:[{}]}}", json_string(&r("cert")), json_string(robot)));
         policies.push(format!(
             "{{rules:{},subjects:[{}]}}",

@@ -189,7 +189,8 @@ pub fn make_fleet_certs(fleet: &FleetConfig, dir: &Path, options: &CertOptions) 
     create_private_dir(dir)?;
     let (ca, ca_created) = FleetCa::load_or_create(dir, &fleet.name, options.ca)?;
     let mut report = CertReport { ca_created, ..Default::default() };
-    let mut leaves = vec![(TlsFiles::for_server(dir), SERVER_CERT_NAME.to_string(), server_names(&options.server_names), true)];
+    let mut leaves =
+        vec![(TlsFiles::for_server(dir), SERVER_CERT_NAME.to_string(), server_names(&options.server_names), true)];
     for r in &fleet.robots {
         leaves.push((TlsFiles::for_robot(dir, &r.id), r.id.clone(), Vec::new(), false));
     }

@@ -53,7 +53,9 @@ impl FleetPki {
     pub fn make(root: &Path, fleet: &str, robots: &[&str]) -> FleetPki {
         let mut toml = format!("name = \"{fleet}\"\n");
         for r in robots {
-            toml.push_str(&format!("\n[[robot]]\nid = \"{r}\"\ntype = \"test\"\nfootprint = {{ size = [0.5, 0.5, 0.5] }}\n"));
+            toml.push_str(&format!(
+                "\n[[robot]]\nid = \"{r}\"\ntype = \"test\"\nfootprint = {{ size = [0.5, 0.5, 0.5] }}\n"
+            ));
         }
         std::fs::create_dir_all(root).expect("create the fleet folder");
         let fleet_file = root.join("fleet.toml");

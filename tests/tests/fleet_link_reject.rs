@@ -12,10 +12,10 @@ use af_agent::link::synthetic::World;
 use af_agent::link::{AgentConfig, Link};
 use af_common::keyexpr::{Channel, robot_key};
 use af_common::link::{ZenohConfig, ZenohMode};
-use af_tests::fleet_link::FleetPki;
 use af_common::protocol::{self, Envelope, Limits, Payload, Pose};
 use af_server::ingest::{Server, ServerConfig, stats, zenoh_config};
 use af_server::store::Store;
+use af_tests::fleet_link::FleetPki;
 use af_tests::fleet_link::{TempDir, endpoint, free_port, poll};
 use zenoh::Wait;
 

@@ -23,7 +23,7 @@ use af_agent::link::{Link, zenoh_config};
 use af_common::keyexpr::{Channel, Key, robot_key};
 use af_common::link::{TlsFiles, ZenohConfig, ZenohMode};
 use af_common::protocol::{
-    Ack, AckWatermark, Correction, EpochCorrection, Envelope, FleetState, Limits, Payload, RobotState,
+    Ack, AckWatermark, Correction, Envelope, EpochCorrection, FleetState, Limits, Payload, RobotState,
 };
 use af_server::certs::{FleetCa, Validity};
 use af_server::ingest::{Server, stats};
@@ -128,8 +128,17 @@ fn attacks_on_the_tls_link_fail() {
     fleet_ca.issue(&removed, "delta", &[], false, Validity::days(30)).unwrap();
     let delta = open(client_config(port, &ca, &removed)).expect("a valid certificate of the fleet CA connects");
     let mut d = world.robot("delta", 200);
-    delta.put(robot_key(FLEET, "delta", Channel::Keyframe).unwrap(), encode("delta", 0, Payload::Keyframe(d.keyframe(0).keyframe))).wait().unwrap();
-    delta.put(robot_key(FLEET, "delta", Channel::Hello).unwrap(), encode("delta", 0, Payload::Hello(d.hello()))).wait().unwrap();
+    delta
+        .put(
+            robot_key(FLEET, "delta", Channel::Keyframe).unwrap(),
+            encode("delta", 0, Payload::Keyframe(d.keyframe(0).keyframe)),
+        )
+        .wait()
+        .unwrap();
+    delta
+        .put(robot_key(FLEET, "delta", Channel::Hello).unwrap(), encode("delta", 0, Payload::Hello(d.hello())))
+        .wait()
+        .unwrap();
     delta.put(&bravo_key, bravo_kf.clone()).wait().unwrap();
 
     // --- alpha's certificate, valid and in the roster, used against others ---
@@ -170,13 +179,17 @@ fn attacks_on_the_tls_link_fail() {
 
     // Impersonation: keyframes, a hello and a liveliness token as bravo.
     let _bravo_token = mallory.liveliness().declare_token(robot_key(FLEET, "bravo", Channel::Alive).unwrap()).wait();
-    mallory.put(robot_key(FLEET, "bravo", Channel::Hello).unwrap(), encode("bravo", 0, Payload::Hello(bravo.hello()))).wait().unwrap();
+    mallory
+        .put(robot_key(FLEET, "bravo", Channel::Hello).unwrap(), encode("bravo", 0, Payload::Hello(bravo.hello())))
+        .wait()
+        .unwrap();
     for seq in 0..3 {
         mallory.put(&bravo_key, encode("bravo", seq, Payload::Keyframe(bravo.keyframe(seq).keyframe))).wait().unwrap();
     }
     // Forgeries under the server's keys: an ack far ahead, a correction and a fleet state at the highest
     // graph version (which could never be replaced) with a huge robot "ghost".
-    let forged_ack = encode("charlie", 0, Payload::Ack(Ack { watermarks: vec![AckWatermark { epoch: 0, next_seq: 1_000_000 }] }));
+    let forged_ack =
+        encode("charlie", 0, Payload::Ack(Ack { watermarks: vec![AckWatermark { epoch: 0, next_seq: 1_000_000 }] }));
     let forged_correction = encode(
         "charlie",
         0,
@@ -208,7 +221,10 @@ fn attacks_on_the_tls_link_fail() {
         std::thread::sleep(Duration::from_millis(100));
     }
     // Control: alpha's own pose key does reach the server from this very session.
-    mallory.put(robot_key(FLEET, "alpha", Channel::Pose).unwrap(), encode("alpha", 777, Payload::Pose(ra.pose(777)))).wait().unwrap();
+    mallory
+        .put(robot_key(FLEET, "alpha", Channel::Pose).unwrap(), encode("alpha", 777, Payload::Pose(ra.pose(777))))
+        .wait()
+        .unwrap();
     let pose_seen = poll(Duration::from_secs(10), || {
         server.fleet_view().robots.get("alpha")?.pose.as_ref().filter(|p| p.1 == 777).map(|_| ())
     });

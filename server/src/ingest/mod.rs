@@ -33,9 +33,9 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
-use af_common::keyexpr::{Channel, Key, robot_key, subscription};
 use af_common::config::FleetConfig;
 use af_common::dataset::FLEET_FILE;
+use af_common::keyexpr::{Channel, Key, robot_key, subscription};
 use af_common::link::{AccessControlError, ZenohConfig, ZenohMode, access_control};
 use af_common::protocol::{self, Correction, Envelope, Limits, Payload, WireError};
 use zenoh::Wait;
