@@ -143,13 +143,15 @@ fn attacks_on_the_tls_link_fail() {
 
     // --- alpha's certificate, valid and in the roster, used against others ---
     let mallory = open(client_config(port, &ca, &pki.robot_tls("alpha"))).expect("alpha's certificate connects");
-    // Eavesdropping: the whole fleet, and charlie's keyframes.
+    // Eavesdropping, from a session of its own (a session delivers its own publications to its own
+    // subscribers without the router): the whole fleet, and charlie's keyframes.
+    let snoop = open(client_config(port, &ca, &pki.robot_tls("alpha"))).expect("alpha's certificate connects");
     let overheard: Arc<Mutex<Vec<String>>> = Arc::default();
     let mut eavesdroppers = Vec::new();
     for ke in [format!("af/{FLEET}/**"), robot_key(FLEET, "charlie", Channel::Keyframe).unwrap()] {
         let o = overheard.clone();
         eavesdroppers.push(
-            mallory
+            snoop
                 .declare_subscriber(ke)
                 .callback(move |s| o.lock().unwrap().push(s.key_expr().to_string()))
                 .wait()
@@ -273,7 +275,7 @@ fn attacks_on_the_tls_link_fail() {
 
     drop(eavesdroppers);
     drop(victim_subs);
-    for s in [mallory, victim, delta] {
+    for s in [mallory, snoop, victim, delta] {
         let _ = s.close().wait();
     }
     alpha.close();
