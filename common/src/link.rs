@@ -363,7 +363,8 @@ fn strings(v: &[&str]) -> Vec<String> {
 ///
 /// - robot `<id>` (certificate CN `<id>`) may put only its own `hello`, `keyframe` and `pose`, declare only
 ///   its own liveliness token `alive`, and subscribe only to its own `ack` and `correction` and to the
-///   fleet state; the router forwards it nothing else.
+///   fleet state; the router forwards it no data but that, only the names of the subscriptions declared
+///   under the fleet prefix.
 /// - the server's certificate ([`SERVER_CERT_NAME`], a router of a mesh) may do anything under the fleet
 ///   prefix.
 /// - any other certificate, one of a robot removed from the roster included, may do nothing.
@@ -396,19 +397,15 @@ pub fn access_control(fleet: &str, robots: &[String]) -> Result<String, AccessCo
     subjects.push(format!("{{id:\"server\",cert_common_names:[{}]}}", json_string(SERVER_CERT_NAME)));
     policies.push("{rules:[\"server-in\",\"server-out\"],subjects:[\"server\"]}".to_string());
 
-    // What the server subscribes to, as it declares it (`*` for the robot): a robot's session must learn
-    // of these declarations, or it would not send its publications to the router at all.
-    let server_subscriptions = [Channel::Hello, Channel::Keyframe, Channel::Pose]
-        .into_iter()
-        .map(|c| subscription(fleet, c))
-        .collect::<Result<Vec<_>, _>>()?;
-    let server_liveliness = vec![subscription(fleet, Channel::Alive)?];
-    rules.push(acl_rule("robots-learn-subscriptions", &strings(&["declare_subscriber"]), "egress", &server_subscriptions));
+    // Robots learn every subscription declared under the fleet prefix (key names only, no data): a
+    // zenoh session sends a publication to the router only when it knows of a matching subscriber, so
+    // without this an agent would not send at all, and a forgery would stop in the forger's own session
+    // instead of at the router, where these rules are enforced whatever the client does.
     rules.push(acl_rule(
-        "robots-learn-liveliness",
-        &strings(&["declare_liveliness_subscriber"]),
+        "robots-learn-subscriptions",
+        &strings(&["declare_subscriber", "declare_liveliness_subscriber"]),
         "egress",
-        &server_liveliness,
+        std::slice::from_ref(&fleet_prefix),
     ));
     for (i, robot) in robots.iter().enumerate() {
         let own = [Channel::Hello, Channel::Keyframe, Channel::Pose]
@@ -430,14 +427,7 @@ pub fn access_control(fleet: &str, robots: &[String]) -> Result<String, AccessCo
         subjects.push(format!("{{id:{},cert_common_names:[{}]}}", json_string(&r("cert")), json_string(robot)));
         policies.push(format!(
             "{{rules:{},subjects:[{}]}}",
-            json_list(&[
-                r("put"),
-                r("token"),
-                r("subscribe"),
-                r("receive"),
-                "robots-learn-subscriptions".into(),
-                "robots-learn-liveliness".into()
-            ]),
+            json_list(&[r("put"), r("token"), r("subscribe"), r("receive"), "robots-learn-subscriptions".into(),]),
             json_string(&r("cert"))
         ));
     }
@@ -535,13 +525,13 @@ mod tests {
             "\"af/demo/robot/r-2/alive\"",
             "\"af/demo/server/ack/r-2\"",
             "\"af/demo/server/fleet\"",
-            "\"af/demo/robot/*/keyframe\"",
         ] {
             assert!(acl.contains(needle), "{needle} missing from {acl}");
         }
-        // No robot rule reaches past its own prefix: every robot key named is r1's or r-2's, or the
-        // server's subscription pattern, which is only ever forwarded to robots (egress declarations).
-        assert!(!acl.contains("af/demo/robot/**"));
+        // No rule names another robot's keys or a wildcard below the fleet prefix; the only wildcard
+        // is the fleet prefix itself, for the server and for declarations forwarded to robots.
+        assert!(!acl.contains("af/demo/robot/*") && !acl.contains("af/demo/server/*"));
+        assert_eq!(acl.matches("\"af/demo/**\"").count(), 3, "{acl}");
         assert!(access_control("demo", &["bad/id".to_string()]).is_err());
         assert_eq!(
             access_control("demo", &[SERVER_CERT_NAME.to_string()]),

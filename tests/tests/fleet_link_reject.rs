@@ -53,6 +53,12 @@ fn bad_messages_are_rejected_and_counted_while_the_server_serves_the_others() {
     let raw = zenoh::open(zenoh_config(&raw_cfg, ZenohMode::Client).unwrap()).wait().unwrap();
     assert!(poll(Duration::from_secs(10), || raw.info().routers_zid().wait().next().map(|_| ())).is_some());
     let key = robot_key(FLEET, "bad", Channel::Keyframe).unwrap();
+    // A session sends a publication only once it knows a matching subscriber: wait for the server's.
+    for k in [key.clone(), robot_key(FLEET, "poser", Channel::Pose).unwrap()] {
+        let probe = raw.declare_publisher(k).wait().unwrap();
+        let known = poll(Duration::from_secs(10), || probe.matching_status().wait().ok()?.matching().then_some(()));
+        assert!(known.is_some(), "the raw client never learned the server's subscriptions");
+    }
     let mut bad = world.robot("bad", 400);
     let valid = |seq: u64, bad: &mut af_agent::link::synthetic::SyntheticRobot<'_>| {
         encode("bad", 0, seq, Payload::Keyframe(bad.keyframe(seq).keyframe))

@@ -68,6 +68,13 @@ fn open(config: zenoh::Config) -> Option<zenoh::Session> {
     }
 }
 
+/// Whether `session` knows a subscriber matching `key`, i.e. whether a put on it leaves the session for
+/// the router (zenoh drops it in the session otherwise), so that a refusal is the router's.
+fn sends(session: &zenoh::Session, key: &str) -> bool {
+    let Ok(p) = session.declare_publisher(key.to_string()).wait() else { return false };
+    poll(Duration::from_secs(10), || p.matching_status().wait().ok()?.matching().then_some(())).is_some()
+}
+
 fn stored(store: &Path, robot: &str) -> u64 {
     Store::open_read_only(store).and_then(|s| s.keyframe_count(Some(robot))).unwrap_or(0)
 }
@@ -179,6 +186,10 @@ fn attacks_on_the_tls_link_fail() {
     }
     std::thread::sleep(Duration::from_millis(500));
 
+    // Every attack below leaves the attacker's session: the router is what must refuse it.
+    for key in [bravo_key.clone(), robot_key(FLEET, "bravo", Channel::Hello).unwrap()].iter().chain(&server_keys) {
+        assert!(sends(&mallory, key), "alpha's session would not even send on {key}");
+    }
     // Impersonation: keyframes, a hello and a liveliness token as bravo.
     let _bravo_token = mallory.liveliness().declare_token(robot_key(FLEET, "bravo", Channel::Alive).unwrap()).wait();
     mallory
