@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::keyexpr::{Channel, KeyExprError, robot_key, subscription};
+use crate::keyexpr::{Channel, KeyExprError, robot_key};
 
 /// Common name of the server's certificate; the access control grants it the server's keys. A robot
 /// can therefore never be called this.
