@@ -4,7 +4,7 @@
 #   1. generate the scenario (configs/scenarios/demo.toml) with af-sim unless it is already there;
 #   2. start af-server (zenoh router, store, mapping, HTTP API and viewer);
 #   3. start one af-agent per robot, replaying its folder in real time (SPEED=2 for twice as fast, 0 for as
-#      fast as the odometry runs), with SSL + peer masks, keyframes and poses over zenoh;
+#      fast as the odometry runs), with the default masks (auto: SSL bodies, motion, peers), keyframes and poses over zenoh;
 #   4. when the agents are done and the map has settled, print the per-robot ATE table from the server's API;
 #   5. leave the server (API and viewer) up until interrupted (KEEP_SERVER=0 stops it instead).
 # The link is mutual TLS with the server's access control from the fleet's roster: the certificates are made on
