@@ -239,11 +239,7 @@ fn bench_masks(
     poses: &[(u32, nalgebra::Isometry3<f64>, bool)],
 ) -> (f64, Option<f64>) {
     // A level camera 1 m above the floor: the frames come without a robot frame; the cost does not depend on it.
-    let r = nalgebra::Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
-    let t_base_cam = nalgebra::Isometry3::from_parts(
-        nalgebra::Translation3::new(0.0, 0.0, 1.0),
-        nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r)),
-    );
+    let t_base_cam = af_agent::fusion::segment::level_camera(1.0);
     let m = &config.masks;
     let mut bodies =
         BodyMasks::new(m.segment.clone(), m.motion.clone(), true, m.obstacle_half_width, t_base_cam, depth_range);

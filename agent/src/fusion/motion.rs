@@ -197,7 +197,7 @@ impl MotionCheck {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3};
+    use nalgebra::{Translation3, UnitQuaternion, Vector3};
 
     const W: usize = 320;
     const H: usize = 240;
@@ -207,11 +207,7 @@ mod tests {
     }
 
     fn t_base_cam() -> Isometry3<f64> {
-        let r = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
-        Isometry3::from_parts(
-            Translation3::new(0.0, 0.0, 0.5),
-            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
-        )
+        crate::fusion::segment::level_camera(0.5)
     }
 
     /// Depth seen from a camera at `x` metres along its own x axis (moving sideways) of a room with a wall at

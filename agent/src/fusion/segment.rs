@@ -386,6 +386,16 @@ pub fn paint_body(grid: &DepthGrid, body: &Body, mask: &mut Mask) {
     }
 }
 
+/// `T_base_cam` of a camera `height` metres above the floor looking level along base +x (camera z forward, x right,
+/// y down; base z up): the robot frame of test scenes and benches whose frames come without one.
+pub fn level_camera(height: f64) -> Isometry3<f64> {
+    let r = nalgebra::Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
+    Isometry3::from_parts(
+        nalgebra::Translation3::new(0.0, 0.0, height),
+        nalgebra::UnitQuaternion::from_rotation_matrix(&nalgebra::Rotation3::from_matrix_unchecked(r)),
+    )
+}
+
 fn median(v: &mut [f64]) -> f64 {
     if v.is_empty() {
         return 0.0;
@@ -397,7 +407,6 @@ fn median(v: &mut [f64]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Matrix3, Rotation3, Translation3, UnitQuaternion};
 
     const W: usize = 320;
     const H: usize = 240;
@@ -408,13 +417,8 @@ mod tests {
         Pinhole { width: W, height: H, fx: 250.0, fy: 250.0, cx: 159.5, cy: 119.5 }
     }
 
-    /// Camera 0.5 m above the floor looking level along base +x (camera z forward, x right, y down).
     fn t_base_cam() -> Isometry3<f64> {
-        let r = Matrix3::new(0.0, 0.0, 1.0, -1.0, 0.0, 0.0, 0.0, -1.0, 0.0);
-        Isometry3::from_parts(
-            Translation3::new(0.0, 0.0, 0.5),
-            UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r)),
-        )
+        level_camera(0.5)
     }
 
     /// A room: a wall at 4 m, a floor 0.5 m below the camera, and boxes `(u0, u1, z, top above floor)`
